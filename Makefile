@@ -1,0 +1,32 @@
+# First use of any target builds .venv from the project's own files.
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+MAP     ?=
+CONFIG  ?= configs/default.yaml
+OUT     ?= out/demo
+
+.PHONY: venv test demo bench clean
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	# torch first and exactly: the CPU wheel on this disk, not a CUDA build from the index.
+	$(BIN)/pip install -q torch==2.13.0
+	$(BIN)/pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest
+
+demo: $(STAMP)
+	$(BIN)/hmars demo --config $(CONFIG) --out $(OUT) $(if $(MAP),--map $(MAP),)
+
+bench: $(STAMP)
+	$(BIN)/hmars bench env --json docs/bench_env.json
+
+clean:
+	rm -rf $(VENV) out runs .pytest_cache

@@ -1,0 +1,1 @@
+"""hmars_rl.envs."""
