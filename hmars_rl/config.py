@@ -81,7 +81,7 @@ def _convert(tp: Any, value: Any, path: str) -> Any:
         item = args[0] if args else Any
         items = [_convert(item, v, f"{path}[{i}]") for i, v in enumerate(value)]
         return tuple(items) if origin is tuple else items
-    if origin is dict:
+    if origin is dict or tp is dict:
         if not isinstance(value, dict):
             raise ConfigError(f"{path}: expected a mapping, got {value!r}")
         return dict(value)
@@ -104,23 +104,50 @@ def _convert(tp: Any, value: Any, path: str) -> Any:
     raise TypeError(f"unsupported config annotation {tp!r} at {path}")  # a bug, not a user error
 
 
-def from_dict(cls: type[T], data: dict[str, Any] | None, path: str = "config") -> T:
+def _field_default(f: dataclasses.Field) -> Any:
+    if f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
+        return f.default_factory()  # type: ignore[misc]
+    return None if f.default is dataclasses.MISSING else f.default
+
+
+def _merge(base: dict, override: dict) -> dict:
+    out = dict(base)
+    for k, v in override.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def from_dict(cls: type[T], data: dict[str, Any] | None, path: str = "") -> T:
     """Build the dataclass ``cls`` from ``data``; unknown keys and wrong types raise ConfigError."""
     data = data or {}
     if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a mapping, got {data!r}")
+        raise ConfigError(f"{path or 'config'}: expected a mapping, got {data!r}")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)
     if unknown:
         raise ConfigError(
-            f"{path}.{unknown[0]}: unknown key (known keys: {', '.join(sorted(names))})"
+            f"{_join(path, unknown[0])}: unknown key (known keys: {', '.join(sorted(names))})"
         )
-    kwargs = {k: _convert(hints[k], v, f"{path}.{k}") for k, v in data.items()}
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for k, v in data.items():
+        default = _field_default(fields[k])
+        if dataclasses.is_dataclass(default) and isinstance(v, dict):
+            # A partial section overrides the field's own default, not the bare class defaults.
+            v = _merge(to_dict(default), v)
+        kwargs[k] = _convert(hints[k], v, _join(path, k))
     obj = cls(**kwargs)
     validate = getattr(obj, "validate", None)
     if validate is not None:
-        validate()
+        try:
+            validate()
+        except ConfigError as exc:  # validate() names fields relative to its own class
+            raise ConfigError(_join(path, str(exc))) from None
     return obj
 
 
@@ -144,7 +171,10 @@ def load_yaml(cls: type[T], path: str | Path) -> T:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML ({exc})".replace("\n", " ")) from None
-    return from_dict(cls, data, path=str(path))
+    try:
+        return from_dict(cls, data)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
 
 
 def dump_yaml(obj: Any, path: str | Path | None = None) -> str:
@@ -156,7 +186,11 @@ def dump_yaml(obj: Any, path: str | Path | None = None) -> str:
 
 
 def check(condition: bool, message: str) -> None:
-    """Raise ConfigError(message) unless ``condition``: the one-liner of every ``validate``."""
+    """Raise ConfigError(message) unless ``condition``: the one-liner of every ``validate``.
+
+    Messages start with the field name relative to the validated class; :func:`from_dict`
+    prefixes the path of the enclosing configs.
+    """
     if not condition:
         raise ConfigError(message)
 

@@ -1,0 +1,11 @@
+"""Simulator throughput benchmark (issue 2): `python benchmarks/bench_env.py --json docs/bench_env.json`.
+
+The same as `hmars bench env`; kept here so every benchmark lives in benchmarks/.
+"""
+
+import sys
+
+from hmars_rl.cli import main
+
+if __name__ == "__main__":
+    sys.exit(main(["bench", "env", *sys.argv[1:]]))

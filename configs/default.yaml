@@ -1,0 +1,62 @@
+# The embedded default: what `make demo` (and later `make train`) run with no arguments.
+# Sized for a 2-core CPU. Every field is documented in hmars_rl/envs/config.py and
+# hmars_rl/experiment.py; unknown keys and wrong types are refused with the field's name.
+env:
+  map:
+    source: procedural      # seeded city blocks; the street maps are for evaluation
+    generator: city
+    height: 64
+    width: 64
+    seed: 0
+    cell_size_m: 3.0        # the paper's study map: 3 m cells
+    connectivity: 4
+  hierarchy:
+    levels: 2               # regions -> cells; round(sqrt(N)) regions
+    seed: 0
+    cache: true
+  targets:
+    n_targets: 8
+    prior: hotspot
+    n_hotspots: 3
+    hotspot_sigma: 6.0
+    hotspot_floor: 0.2
+  drones:                   # faster, wide sensor, MARS's pd/pfa, fly over buildings
+    count: 2
+    speed: 2
+    sensor_radius: 3.0
+    line_of_sight: false
+    pd: 0.99
+    pfa: 0.10
+    confirm_radius: 0.0
+    can_defuse: false
+    fly_over_obstacles: true
+  humans:                   # walking speed, narrow sensor, confirm radius, the only defusers
+    count: 2
+    speed: 1
+    sensor_radius: 2.0
+    line_of_sight: true
+    pd: 0.9
+    pfa: 0.05
+    confirm_radius: 1.0
+    can_defuse: true
+    fly_over_obstacles: false
+  start: together
+  defuse:
+    mode: dyadic            # paper 4.3: both humans within the radius, both defusing
+    radius: 1.5
+    steps: 3
+  reward:
+    confirm: 1.0
+    defuse: 5.0
+    entropy: 0.05
+    time_penalty: 0.01
+  observation:
+    global_size: 32
+    window_radius: 5
+  max_steps: 300
+  seed: 0
+demo:
+  batch_size: 16
+  steps: 100
+  policy: random
+  out: out/demo

@@ -1,0 +1,179 @@
+"""The ``hmars`` command: ``hmars <verb> --help`` for each verb.
+
+A user's mistake (bad map, bad config value) prints one ``hmars: error: ...`` line and exits
+with code 2; results go to stdout and, with ``--json PATH``, to a machine-readable file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Optional, Sequence
+
+from hmars_rl.errors import HmarsError
+
+
+def write_json(path: Optional[str], payload: Any) -> None:
+    """Write ``payload`` as indented JSON to ``path`` (creating folders), when a path is given."""
+    if path:
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(json.dumps(payload, indent=2, sort_keys=False) + "\n")
+
+
+def _env_config_for_map(args: argparse.Namespace):
+    """The config of --config, with --map / --maps-dir applied."""
+    from hmars_rl.experiment import load_config
+
+    cfg = load_config(args.config)
+    if getattr(args, "map", None):
+        cfg.env.map = dataclasses.replace(cfg.env.map, source="file", name=args.map)
+    if getattr(args, "maps_dir", None):
+        cfg.env.map = dataclasses.replace(cfg.env.map, maps_dir=args.maps_dir)
+    return cfg
+
+
+# ------------------------------------------------------------------------------- world
+
+
+def world_summary(world, build_s: float) -> dict:
+    """The figures ``hmars world`` prints, as a dict."""
+    grid, h = world.grid, world.hierarchy
+    return {
+        "map": grid.name,
+        "height": grid.height,
+        "width": grid.width,
+        "cells": grid.height * grid.width,
+        "free_cells": grid.n_free,
+        "dropped_cells": grid.dropped,
+        "cell_size_m": grid.cell_size_m,
+        "connectivity": grid.connectivity,
+        "levels": h.n_levels,
+        "regions": [lvl.n_regions for lvl in h.levels],
+        "edge_cut": [int(lvl.cut) for lvl in h.levels],
+        "build_s": round(build_s, 4),
+    }
+
+
+def cmd_world(args: argparse.Namespace) -> int:
+    from hmars_rl.envs.factory import build_grid, build_world
+
+    cfg = _env_config_for_map(args)
+    if args.levels is not None:
+        cfg.env.hierarchy.levels = args.levels
+    if args.regions is not None:
+        cfg.env.hierarchy.n_regions = args.regions
+    if args.no_cache:
+        cfg.env.hierarchy.cache = False
+    cfg.env.hierarchy.validate()
+    grid = build_grid(cfg.env.map)
+    t0 = time.perf_counter()
+    world = build_world(grid, cfg.env.hierarchy)
+    summary = world_summary(world, time.perf_counter() - t0)
+    width = max(len(k) for k in summary)
+    for k, v in summary.items():
+        print(f"{k:<{width}}  {v}")
+    if grid.dropped:
+        print(f"note: {grid.dropped} free cells outside the largest connected component were dropped")
+    if args.render:
+        from hmars_rl.guidance.render import render_partition
+
+        print(f"partition drawn to {render_partition(world, args.render)}")
+    write_json(args.json, summary)
+    return 0
+
+
+# ------------------------------------------------------------------------------- demo
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from hmars_rl.evaluation.demo import run_demo
+
+    cfg = _env_config_for_map(args)
+    if args.out:
+        cfg.demo.out = args.out
+    if args.steps is not None:
+        cfg.demo.steps = args.steps
+    cfg.demo.validate()
+    summary = run_demo(cfg, progress=not args.quiet)
+    write_json(args.json or str(Path(cfg.demo.out) / "summary.json"), summary)
+    return 0
+
+
+# ------------------------------------------------------------------------------- bench
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    if args.what == "env":
+        from hmars_rl.evaluation.bench_env import run_env_benchmark
+
+        result = run_env_benchmark(batch_sizes=args.batch_sizes, steps=args.steps, repeats=args.repeats,
+                                   maps=args.maps, maps_dir=args.maps_dir, progress=not args.quiet)
+    else:  # argparse restricts the choices
+        raise HmarsError(f"unknown benchmark {args.what!r}")
+    write_json(args.json, result)
+    return 0
+
+
+# ------------------------------------------------------------------------------- main
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", default=None, help="YAML config (default: configs/default.yaml)")
+    p.add_argument("--json", default=None, metavar="PATH", help="also write the results as JSON")
+    p.add_argument("--maps-dir", default=None, help="folder searched first for named maps")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hmars", description="H-MARS: hierarchical multi-agent search teams")
+    sub = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
+
+    p = sub.add_parser("world", help="load or generate a map, partition it, print/draw the regions")
+    p.add_argument("map", nargs="?", default=None, help="map name (e.g. Boston_0_256) or file; default: the config's map")
+    p.add_argument("--levels", type=int, default=None, help="hierarchy levels including cells (default 2)")
+    p.add_argument("--regions", type=int, default=None, help="regions at the finest region level")
+    p.add_argument("--render", default=None, metavar="PATH", help="draw the partition (PNG) like the paper's Fig. 1")
+    p.add_argument("--no-cache", action="store_true", help="rebuild the hierarchy instead of reading the cache")
+    _common(p)
+    p.set_defaults(func=cmd_world)
+
+    p = sub.add_parser("demo", help="the main job for now: map, partition, batched random simulation, pictures")
+    p.add_argument("--map", default=None, help="a named/file map instead of the config's procedural one")
+    p.add_argument("--out", default=None, help="output folder (default: demo.out of the config)")
+    p.add_argument("--steps", type=int, default=None, help="steps to simulate")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _common(p)
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("bench", help="benchmarks (results with --json)")
+    p.add_argument("what", choices=["env"], help="env: simulator throughput")
+    p.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 64, 256, 1024])
+    p.add_argument("--maps", nargs="+", default=["procedural64", "Boston_0_256"],
+                   help="procedural64 (a 64x64 city map) and/or named maps")
+    p.add_argument("--steps", type=int, default=200, help="timed steps per repeat")
+    p.add_argument("--repeats", type=int, default=5, help="repeats (the median is reported)")
+    p.add_argument("--quiet", action="store_true")
+    _common(p)
+    p.set_defaults(func=cmd_bench)
+    return parser
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except HmarsError as exc:
+        print(f"hmars: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("hmars: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,493 @@
+"""The batched search simulator: B environments x A agents, all state as torch tensors.
+
+One step for all environments at once: move, sense (noisy Bayes update), confirm (certain sight
+within a confirm radius), defuse (single or dyadic), team reward, and ``terminated`` (every mine
+defused) kept apart from ``truncated`` (time limit). Agents are ordered drones first, then
+humans. Cells are addressed by their flat index ``row * W + col``; every per-cell tensor has one
+extra *dummy* slot at index ``H * W`` that off-map lookups point to (never free, never a mine),
+so footprints near the border need no special case.
+
+The PettingZoo, TorchRL and planner faces (``hmars_rl.envs.faces``) all wrap this one core.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Optional, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from hmars_rl.envs.config import EnvConfig, GroupConfig
+from hmars_rl.errors import ConfigError
+from hmars_rl.world import World
+from hmars_rl.world import belief as bel
+from hmars_rl.world.grid import MOVES, n_moves, step_is_legal
+
+GROUPS = ("drones", "humans")
+
+
+@dataclasses.dataclass(frozen=True)
+class StepResult:
+    """What one batched step returns; every tensor has the batch size B first."""
+
+    reward: torch.Tensor  # (B,) team reward
+    terminated: torch.Tensor  # (B,) bool: every mine defused
+    truncated: torch.Tensor  # (B,) bool: time limit reached first
+    confirmed: torch.Tensor  # (B,) int: mines newly confirmed this step
+    defused: torch.Tensor  # (B,) int: mines newly defused this step
+    entropy_drop: torch.Tensor  # (B,) nats of belief entropy removed this step
+
+
+class _Readings:
+    """The cells every agent of some groups reads in one step, laid out side by side.
+
+    Agent a reads the cells ``footprint_offsets(radius of its group)`` around it; all agents'
+    readings form one (B, R) batch, so a step senses with a handful of tensor ops. Which
+    footprint cells are seen from each cell of each world (on the map, free, in line of sight)
+    is precomputed per world as a (n_worlds * HW, F) table: the map is static.
+    """
+
+    def __init__(self, core: "SearchCore", radius_of: dict[str, float], with_sight: bool):
+        dev, W = core.device, core.W
+        self.groups = [g for g in GROUPS if g in radius_of and core.group_count[g] > 0]
+        agent, off, pd, pfa, self.tables = [], [], [], [], {}
+        for g in self.groups:
+            cfg = core.group_cfg[g]
+            offs = bel.footprint_offsets(radius_of[g])
+            for a in range(*core.group_slices[g].indices(core.A)):
+                agent += [a] * len(offs)
+                off += (offs[:, 0] * W + offs[:, 1]).tolist()
+                pd += [cfg.pd] * len(offs)
+                pfa += [cfg.pfa] * len(offs)
+            tables = []
+            for w in core.worlds:
+                rows, cols = np.divmod(np.arange(core.HW), W)
+                tables.append(bel.footprint_visibility(w.grid.free, rows, cols, radius_of[g],
+                                                       cfg.line_of_sight and with_sight))
+            self.tables[g] = torch.from_numpy(np.concatenate(tables)).to(dev)
+        self.agent = torch.tensor(agent, dtype=torch.long, device=dev)
+        self.offset = torch.tensor(off, dtype=torch.long, device=dev)
+        self.pd = torch.tensor(pd, dtype=torch.float32, device=dev)
+        self.pfa = torch.tensor(pfa, dtype=torch.float32, device=dev)
+        llr = [(bel.reading_log_odds(np.array(True), a, b), bel.reading_log_odds(np.array(False), a, b))
+               for a, b in zip(pd, pfa)]
+        self.llr_pos = torch.tensor([float(x) for x, _ in llr], dtype=torch.float32, device=dev)
+        self.llr_neg = torch.tensor([float(y) for _, y in llr], dtype=torch.float32, device=dev)
+
+    def cells(self, core: "SearchCore", pos_flat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Flat cells (B, R) read this step (unseen ones point to the dummy slot) and the seen mask."""
+        base = core.world_base[:, None]
+        seen = torch.cat([self.tables[g][base + pos_flat[:, core.group_slices[g]]].reshape(core.B, -1)
+                          for g in self.groups], 1)
+        flat = torch.where(seen, pos_flat[:, self.agent] + self.offset, torch.full_like(seen, core.HW, dtype=torch.long))
+        return flat, seen
+
+
+class SearchCore:
+    """The batched simulator.
+
+    :param config: the validated environment config.
+    :param worlds: one world (shared by all environments) or a pool, one drawn per reset;
+        all of the same height and width.
+    :param batch_size: number of environments B.
+    """
+
+    def __init__(self, config: EnvConfig, worlds: Sequence[World], batch_size: int = 1,
+                 device: str | torch.device = "cpu"):
+        if batch_size < 1:
+            raise ConfigError(f"batch_size: must be >= 1, got {batch_size}")
+        if not worlds:
+            raise ConfigError("worlds: need at least one world")
+        shapes = {w.grid.shape for w in worlds}
+        if len(shapes) != 1:
+            raise ConfigError(f"worlds: all maps of a batch must have one shape, got {sorted(shapes)}")
+        self.config = config
+        self.worlds = list(worlds)
+        self.B = batch_size
+        self.device = torch.device(device)
+        self.H, self.W = worlds[0].grid.shape
+        self.HW = self.H * self.W
+        self.connectivity = config.map.connectivity
+        self.n_moves = n_moves(self.connectivity)
+        self.defuse_action = self.n_moves  # the last action index
+        self.n_actions = self.n_moves + 1
+        self.group_cfg: dict[str, GroupConfig] = {"drones": config.drones, "humans": config.humans}
+        self.group_count = {"drones": config.drones.count, "humans": config.humans.count}
+        nd, nh = config.drones.count, config.humans.count
+        self.group_slices = {"drones": slice(0, nd), "humans": slice(nd, nd + nh)}
+        self.agent_names = [f"drone_{i}" for i in range(nd)] + [f"human_{i}" for i in range(nh)]
+        self.agent_group = ["drones"] * nd + ["humans"] * nh
+        self.A = len(self.agent_names)
+        self._build_static()
+        self._alloc_state()
+        self.torch_rng = torch.Generator(device=self.device)
+        self.seed(config.seed)
+
+    # ------------------------------------------------------------------ static tables
+
+    def _build_static(self) -> None:
+        dev = self.device
+        per_agent = [self.group_cfg[g] for g in self.agent_group]
+        self.speed = torch.tensor([g.speed for g in per_agent], device=dev)
+        self.fly = torch.tensor([g.fly_over_obstacles for g in per_agent], device=dev)
+        self.can_defuse = torch.tensor([g.can_defuse for g in per_agent], device=dev)
+        self.is_drone = torch.tensor([g == "drones" for g in self.agent_group], device=dev)
+        self.move_delta = torch.as_tensor(MOVES[: self.n_moves].copy(), device=dev)
+        flat_delta = self.move_delta[:, 0] * self.W + self.move_delta[:, 1]
+        self.action_flat_delta = torch.cat([flat_delta, torch.zeros(1, dtype=torch.long, device=dev)])
+        r = self.config.observation.window_radius
+        dr, dc = torch.meshgrid(torch.arange(-r, r + 1, device=dev), torch.arange(-r, r + 1, device=dev), indexing="ij")
+        self.window_offsets = torch.stack([dr.reshape(-1), dc.reshape(-1)], 1)
+        free, region, nreg, moves = [], [], [], []
+        rows, cols = np.divmod(np.arange(self.HW), self.W)
+        open_sky = np.ones((self.H, self.W), dtype=bool)
+        for w in self.worlds:
+            f = np.zeros(self.HW + 1, dtype=bool)
+            f[: self.HW] = w.grid.free.reshape(-1)
+            free.append(torch.from_numpy(f))
+            reg = torch.full((self.HW + 1,), -1, dtype=torch.long)
+            reg[: self.HW][torch.from_numpy(f[: self.HW])] = torch.from_numpy(w.finest.region_of_cell.astype(np.int64))
+            region.append(reg)
+            nreg.append(w.finest.n_regions)
+            # Legal moves from every cell, walking and flying (grid.step_is_legal is the rule).
+            walk = np.stack([step_is_legal(w.grid.free, rows, cols, m) for m in range(self.n_moves)], 1)
+            fly = np.stack([step_is_legal(open_sky, rows, cols, m) for m in range(self.n_moves)], 1)
+            moves.append(torch.from_numpy(np.stack([walk, fly])))
+        self.world_free = torch.stack(free).to(dev)
+        self.world_region = torch.stack(region).to(dev)
+        self.world_n_regions = torch.tensor(nreg, device=dev)
+        self.world_moves = torch.stack(moves).to(dev)  # (n_worlds, 2, HW, n_moves)
+        self.max_regions = int(max(nreg))
+        self.sensing = _Readings(self, {g: c.sensor_radius for g, c in self.group_cfg.items()}, with_sight=True)
+        confirm = {g: c.confirm_radius for g, c in self.group_cfg.items() if c.confirm_radius > 0}
+        self.confirming = _Readings(self, confirm, with_sight=True) if confirm else None
+
+    def _alloc_state(self) -> None:
+        B, A, M, dev = self.B, self.A, self.config.targets.n_targets, self.device
+        self.world_of_env = torch.zeros(B, dtype=torch.long, device=dev)
+        self.world_base = torch.zeros(B, dtype=torch.long, device=dev)  # world_of_env * HW
+        self.free = self.world_free[self.world_of_env].clone()
+        self.region = self.world_region[self.world_of_env].clone()
+        self.belief = torch.zeros(B, self.HW + 1, device=dev)
+        self.searched = torch.zeros(B, self.HW + 1, dtype=torch.bool, device=dev)
+        self.target = torch.zeros(B, self.HW + 1, dtype=torch.bool, device=dev)
+        self.pos = torch.zeros(B, A, 2, dtype=torch.long, device=dev)
+        self.mine_cell = torch.zeros(B, M, dtype=torch.long, device=dev)
+        self.mine_confirmed = torch.zeros(B, M, dtype=torch.bool, device=dev)
+        self.mine_defused = torch.zeros(B, M, dtype=torch.bool, device=dev)
+        self.mine_progress = torch.zeros(B, M, dtype=torch.long, device=dev)
+        self.goal_region = torch.full((B, A), -1, dtype=torch.long, device=dev)
+        self.t = torch.zeros(B, dtype=torch.long, device=dev)
+        self.last_action = torch.zeros(B, A, dtype=torch.long, device=dev)
+        # Scratch for summing evidence per cell; always all-zero between steps.
+        self._evidence = torch.zeros(B, self.HW + 1, device=dev)
+        self._count = torch.zeros(B, self.HW + 1, device=dev)
+        self._mask: Optional[torch.Tensor] = None
+
+    # ------------------------------------------------------------------ helpers
+
+    def seed(self, seed: int) -> None:
+        """Reseed every random stream of the simulator (no global RNG is used)."""
+        self.torch_rng.manual_seed(int(seed))
+        self.np_rng = np.random.default_rng(int(seed))
+
+    def flat(self, cells: torch.Tensor) -> torch.Tensor:
+        """Flat indices of (..., 2) cells; cells off the map point to the dummy slot."""
+        r, c = cells[..., 0], cells[..., 1]
+        inside = (r >= 0) & (r < self.H) & (c >= 0) & (c < self.W)
+        return torch.where(inside, r * self.W + c, torch.full_like(r, self.HW))
+
+    def pos_flat(self) -> torch.Tensor:
+        """(B, A) flat cell of every agent."""
+        return self.pos[..., 0] * self.W + self.pos[..., 1]
+
+    def _lookup(self, table: torch.Tensor, flat: torch.Tensor) -> torch.Tensor:
+        """table[b, flat[b, ...]] for a (B, HW + 1) table and a (B, ...) index."""
+        return torch.gather(table, 1, flat.reshape(self.B, -1)).reshape(flat.shape)
+
+    def _move_table_rows(self) -> torch.Tensor:
+        """(B, A) row of every agent in the flattened (world, walk/fly, cell) move table."""
+        kind = self.fly.long()[None, :]
+        return (self.world_of_env[:, None] * 2 + kind) * self.HW + self.pos_flat()
+
+    # ------------------------------------------------------------------ reset
+
+    def reset(self, mask: Optional[torch.Tensor] = None, seed: Optional[int] = None) -> None:
+        """Start new episodes in the environments where ``mask`` is True (all when None)."""
+        if seed is not None:
+            self.seed(seed)
+        idx = torch.arange(self.B, device=self.device) if mask is None else torch.nonzero(mask.reshape(-1)).reshape(-1)
+        if idx.numel() == 0:
+            return
+        n = idx.numel()
+        if len(self.worlds) > 1:
+            self.world_of_env[idx] = torch.randint(len(self.worlds), (n,), generator=self.torch_rng, device=self.device)
+        self.free[idx] = self.world_free[self.world_of_env[idx]]
+        self.region[idx] = self.world_region[self.world_of_env[idx]]
+        prior = torch.stack([self._prior(int(w)) for w in self.world_of_env[idx].tolist()])
+        self.belief[idx] = 0
+        self.belief[idx, : self.HW] = prior
+        # Mines: n_targets distinct cells drawn with weights = prior (so the prior is the belief).
+        self.mine_cell[idx] = torch.multinomial(prior, self.config.targets.n_targets, replacement=False, generator=self.torch_rng)
+        self.target[idx] = False
+        rows = idx[:, None].expand_as(self.mine_cell[idx])
+        self.target[rows, self.mine_cell[idx]] = True
+        self.mine_confirmed[idx] = False
+        self.mine_defused[idx] = False
+        self.mine_progress[idx] = 0
+        self.searched[idx] = False
+        self.goal_region[idx] = -1
+        self.t[idx] = 0
+        self.last_action[idx] = 0
+        self.pos[idx] = self._start_positions(idx)
+
+    def _prior(self, world: int) -> torch.Tensor:
+        cfg, free = self.config.targets, self.worlds[world].grid.free
+        if cfg.prior == "hotspot":
+            p = bel.hotspot_prior(free, cfg.n_targets, n_hotspots=cfg.n_hotspots, sigma=cfg.hotspot_sigma,
+                                  floor=cfg.hotspot_floor, rng=self.np_rng)
+        elif cfg.prior == "uniform":
+            p = bel.uniform_prior(free, cfg.n_targets)
+        else:
+            p = bel.image_prior(free, self._prior_image(), cfg.n_targets)
+        return torch.as_tensor(p.reshape(-1), dtype=torch.float32, device=self.device)
+
+    def _prior_image(self) -> np.ndarray:
+        if not hasattr(self, "_prior_image_cache"):
+            from hmars_rl.world.maps import load_image
+            from pathlib import Path
+
+            path = Path(self.config.targets.prior_image)
+            if not path.is_file():
+                raise ConfigError(f"targets.prior_image: file not found: {path}")
+            img = np.load(path) if path.suffix == ".npy" else (~load_image(path)).astype(float)
+            self._prior_image_cache = np.asarray(img, dtype=np.float64)
+        return self._prior_image_cache
+
+    def _start_positions(self, idx: torch.Tensor) -> torch.Tensor:
+        n = idx.numel()
+        if self.config.start_cells is not None:
+            return torch.tensor(self.config.start_cells, device=self.device).expand(n, self.A, 2).clone()
+        # Uniform over free cells of each env's map, via a multinomial over the free mask.
+        weights = self.free[idx, : self.HW].float()
+        k = 1 if self.config.start == "together" else self.A
+        cells = torch.multinomial(weights, k, replacement=True, generator=self.torch_rng)
+        cells = cells.expand(n, self.A) if k == 1 else cells
+        return torch.stack([cells // self.W, cells % self.W], -1)
+
+    # ------------------------------------------------------------------ step
+
+    def action_mask(self) -> torch.Tensor:
+        """(B, A, n_actions) bool: legal moves (first sub-step), stay, and defuse where possible."""
+        if self._mask is None:
+            moves = self.world_moves.view(-1, self.n_moves)[self._move_table_rows()]
+            self._mask = torch.cat([moves, self._defusable().any(-1, keepdim=True)], -1)
+        return self._mask
+
+    def _mine_dist2(self) -> torch.Tensor:
+        """(B, A, M) squared distance from each agent to each mine."""
+        dr = self.pos[:, :, None, 0] - (self.mine_cell // self.W)[:, None, :]
+        dc = self.pos[:, :, None, 1] - (self.mine_cell % self.W)[:, None, :]
+        return dr * dr + dc * dc
+
+    def _defusable(self) -> torch.Tensor:
+        """(B, A, M) whether agent a could work on mine m now (ability, mine state, range)."""
+        r = self.config.defuse.radius
+        open_mine = self.mine_confirmed & ~self.mine_defused
+        return self.can_defuse[None, :, None] & open_mine[:, None, :] & (self._mine_dist2() <= r * r + 1e-9)
+
+    def step(self, actions: torch.Tensor) -> StepResult:
+        """Advance every environment by one step; ``actions`` is (B, A) long.
+
+        Illegal actions (masked or out of range) are executed as "stay". Environments whose
+        episode has ended keep stepping until reset; callers reset them.
+        """
+        actions = torch.as_tensor(actions, device=self.device).long().reshape(self.B, self.A)
+        in_range = (actions >= 0) & (actions < self.n_actions)
+        safe = torch.where(in_range, actions, torch.zeros_like(actions))
+        ok = in_range & torch.gather(self.action_mask(), 2, safe[..., None])[..., 0]
+        actions = torch.where(ok, safe, torch.zeros_like(safe))
+        self.last_action.copy_(actions)
+        self._move(actions)
+        pos_flat = self.pos_flat()
+        read_flat, read_seen = self.sensing.cells(self, pos_flat)
+        flat, seen = read_flat, read_seen
+        if self.confirming is not None:
+            confirm_flat, confirm_seen = self.confirming.cells(self, pos_flat)
+            flat, seen = torch.cat([read_flat, confirm_flat], 1), torch.cat([read_seen, confirm_seen], 1)
+        p_before = self._lookup(self.belief, flat)
+        self._sense(read_flat, read_seen, p_before[:, : read_flat.shape[1]])
+        newly_confirmed = (self._confirm(confirm_flat, confirm_seen) if self.confirming is not None
+                           else torch.zeros(self.B, dtype=torch.long, device=self.device))
+        newly_defused = self._defuse(actions)
+        entropy_drop = self._entropy_drop(flat, seen, p_before)
+        self.t += 1
+        self._mask = None
+        rw = self.config.reward
+        reward = (rw.confirm * newly_confirmed + rw.defuse * newly_defused + rw.entropy * entropy_drop
+                  - rw.time_penalty)
+        terminated = self.mine_defused.all(1)
+        truncated = (self.t >= self.config.max_steps) & ~terminated
+        return StepResult(reward.float(), terminated, truncated, newly_confirmed, newly_defused, entropy_drop)
+
+    def _move(self, actions: torch.Tensor) -> None:
+        table = self.world_moves.view(-1)
+        step = self.action_flat_delta[actions]
+        move = torch.where(actions < self.n_moves, actions, torch.zeros_like(actions))
+        delta = self.move_delta[move]
+        for sub in range(int(self.speed.max())):
+            legal = table[self._move_table_rows() * self.n_moves + move]
+            go = (self.speed > sub)[None, :] & legal & (step != 0)
+            # In place: planner views share this memory.
+            self.pos.add_(delta * go[..., None])
+
+    def _sense(self, flat: torch.Tensor, seen: torch.Tensor, p: torch.Tensor) -> None:
+        """Noisy readings of every agent's footprint, fused by adding log-likelihood ratios.
+
+        Summing the evidence per cell makes overlapping footprints exact (independent
+        readings multiply their likelihoods) in one batched update.
+        """
+        rd = self.sensing
+        mine = self._lookup(self.target, flat)
+        u = torch.rand(flat.shape, generator=self.torch_rng, device=self.device)
+        positive = u < torch.where(mine, rd.pd, rd.pfa)
+        llr = torch.where(positive, rd.llr_pos, rd.llr_neg) * seen
+        self._evidence.scatter_add_(1, flat, llr)
+        total = self._lookup(self._evidence, flat)
+        self._evidence.scatter_(1, flat, torch.zeros_like(llr))
+        self.belief.scatter_(1, flat, torch.where(seen, bel.apply_log_odds(p, total), p))
+        self.searched.scatter_(1, flat, seen)
+        self.searched[:, self.HW] = False
+
+    def _confirm(self, flat: torch.Tensor, seen: torch.Tensor) -> torch.Tensor:
+        """Certain sight within the confirm radius: p -> 1 on mines, 0 elsewhere; new confirmations."""
+        truth = self._lookup(self.target, flat)
+        self.belief.scatter_(1, flat, truth.float())  # unseen cells all point to the dummy slot
+        self.belief[:, self.HW] = 0
+        hit = ((self.mine_cell[:, :, None] == flat[:, None, :]) & seen[:, None, :]).any(-1)
+        new = hit & ~self.mine_confirmed & ~self.mine_defused
+        self.mine_confirmed |= new
+        return new.sum(1)
+
+    def _entropy_drop(self, flat: torch.Tensor, seen: torch.Tensor, p_before: torch.Tensor) -> torch.Tensor:
+        """(B,) entropy removed this step over the touched cells, each cell counted once."""
+        ones = seen.float()
+        self._count.scatter_add_(1, flat, ones)
+        count = self._lookup(self._count, flat).clamp_min(1)
+        self._count.scatter_(1, flat, torch.zeros_like(ones))
+        change = bel.binary_entropy(p_before) - bel.binary_entropy(self._lookup(self.belief, flat))
+        return (change * ones / count).sum(1)
+
+    def _defuse(self, actions: torch.Tensor) -> torch.Tensor:
+        working = self._defusable() & (actions == self.defuse_action)[:, :, None]
+        enough = working.sum(1) >= self.config.defuse.team_size
+        open_mine = self.mine_confirmed & ~self.mine_defused
+        self.mine_progress.copy_(torch.where(open_mine & enough, self.mine_progress + 1, torch.zeros_like(self.mine_progress)))
+        done = open_mine & (self.mine_progress >= self.config.defuse.steps)
+        self.mine_defused |= done
+        cells = torch.where(done, self.mine_cell, torch.full_like(self.mine_cell, self.HW))
+        self.belief.scatter_(1, cells, torch.zeros_like(cells, dtype=self.belief.dtype))
+        self.target.scatter_(1, cells, torch.zeros_like(cells, dtype=torch.bool))
+        self.target[:, self.HW] = False
+        return done.sum(1)
+
+    # ------------------------------------------------------------------ observations
+
+    def grid_view(self, table: torch.Tensor) -> torch.Tensor:
+        """A (B, HW + 1) table as (B, H, W) images (a view, no copy)."""
+        return table[:, : self.HW].view(self.B, self.H, self.W)
+
+    def _pool(self, images: torch.Tensor) -> torch.Tensor:
+        g = self.config.observation.global_size
+        return F.adaptive_avg_pool2d(images, (g, g))
+
+    def _agent_maps(self, which: torch.Tensor) -> torch.Tensor:
+        """(B, G, G) count of the agents selected by ``which`` (A,) on the pooled grid."""
+        g = self.config.observation.global_size
+        gr = (self.pos[..., 0] * g) // self.H
+        gc = (self.pos[..., 1] * g) // self.W
+        out = torch.zeros(self.B, g * g, device=self.device)
+        out.scatter_add_(1, gr * g + gc, which[None, :].float().expand(self.B, -1).contiguous())
+        return out.view(self.B, g, g)
+
+    def region_expected_targets(self) -> torch.Tensor:
+        """(B, max_regions) expected mines per finest region: the sum of p over its cells."""
+        out = torch.zeros(self.B, self.max_regions + 1, device=self.device)
+        reg = torch.where(self.region >= 0, self.region, torch.full_like(self.region, self.max_regions))
+        out.scatter_add_(1, reg, self.belief)
+        return out[:, : self.max_regions]
+
+    def observe(self) -> dict[str, torch.Tensor]:
+        """The PMF-image observations of every agent and the critics' global state.
+
+        - ``global`` (B, A, 5, G, G): belief, obstacles, drones, humans, self
+        - ``regional`` (B, A, 3, G, G): expected mines of each cell's region, obstacles, self
+        - ``window`` (B, A, 5, K, K): belief, obstacles/off-map, searched, teammates, goal region
+        - ``action_mask`` (B, A, n_actions) bool
+        - ``state`` (B, 7, G, G): belief, obstacles, drones, humans, confirmed open mines,
+          searched, time left
+        """
+        B, A, g = self.B, self.A, self.config.observation.global_size
+        is_drone = torch.tensor([grp == "drones" for grp in self.agent_group], device=self.device)
+        obstacles = (~self.free[:, : self.HW]).float().view(B, 1, self.H, self.W)
+        pooled = self._pool(torch.cat([self.grid_view(self.belief)[:, None], obstacles,
+                                       self.grid_view(self.searched).float()[:, None]], 1))
+        drones, humans = self._agent_maps(is_drone), self._agent_maps(~is_drone)
+        eye = torch.eye(A, dtype=torch.bool, device=self.device)
+        selves = torch.stack([self._agent_maps(eye[a]) for a in range(A)], 1)[:, :, None]
+        shared = torch.stack([pooled[:, 0], pooled[:, 1], drones, humans], 1)[:, None].expand(B, A, 4, g, g)
+        per_region = self.region_expected_targets()
+        painted = torch.gather(torch.cat([per_region, torch.zeros(B, 1, device=self.device)], 1), 1,
+                               torch.where(self.region >= 0, self.region, torch.full_like(self.region, self.max_regions)))
+        regional = self._pool(self.grid_view(painted)[:, None])
+        regional = torch.cat([regional, pooled[:, 1:2]], 1)[:, None].expand(B, A, 2, g, g)
+        open_mines = torch.zeros(B, self.HW + 1, device=self.device)
+        open_cells = torch.where(self.mine_confirmed & ~self.mine_defused, self.mine_cell, torch.full_like(self.mine_cell, self.HW))
+        open_mines.scatter_(1, open_cells, torch.ones_like(open_cells, dtype=torch.float32))
+        time_left = (1 - self.t.float() / self.config.max_steps).view(B, 1, 1, 1).expand(B, 1, g, g)
+        state = torch.cat([pooled[:, :2], drones[:, None], humans[:, None],
+                           self._pool(self.grid_view(open_mines)[:, None]), pooled[:, 2:3], time_left], 1)
+        return {
+            "global": torch.cat([shared, selves], 2),
+            "regional": torch.cat([regional, selves], 2),
+            "window": self._windows(),
+            "action_mask": self.action_mask(),
+            "state": state,
+        }
+
+    def _windows(self) -> torch.Tensor:
+        B, A = self.B, self.A
+        k = 2 * self.config.observation.window_radius + 1
+        cells = self.pos[:, :, None, :] + self.window_offsets  # (B, A, K*K, 2)
+        flat = self.flat(cells)
+        occupancy = torch.zeros(B, self.HW + 1, device=self.device)
+        occupancy.scatter_add_(1, self.flat(self.pos), torch.ones(B, A, device=self.device))
+        own = (cells[..., 0] == self.pos[:, :, None, 0]) & (cells[..., 1] == self.pos[:, :, None, 1])
+        region = self._lookup(self.region, flat)
+        goal = (region == self.goal_region[:, :, None]) & (self.goal_region[:, :, None] >= 0)
+        chans = [
+            self._lookup(self.belief, flat),
+            (~self._lookup(self.free, flat)).float(),
+            self._lookup(self.searched, flat).float(),
+            self._lookup(occupancy, flat) - own.float(),
+            goal.float(),
+        ]
+        return torch.stack(chans, 2).view(B, A, len(chans), k, k)
+
+    # ------------------------------------------------------------------ read-outs
+
+    @property
+    def window_size(self) -> int:
+        return 2 * self.config.observation.window_radius + 1
+
+    def entropy(self) -> torch.Tensor:
+        """(B,) total belief entropy in nats."""
+        return bel.binary_entropy(self.belief[:, : self.HW]).sum(1)
+
+
+def sample_legal_actions(mask: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+    """Uniformly random legal actions for a (B, A, n_actions) mask: the random team."""
+    flat = mask.reshape(-1, mask.shape[-1]).float()
+    return torch.multinomial(flat, 1, generator=generator).reshape(mask.shape[:-1])

@@ -1,0 +1,82 @@
+"""Simulator throughput: env-steps/s and agent-steps/s over batch sizes and maps.
+
+Two figures per case: ``step`` (dynamics, sensing, Bayes update, confirm/defuse, reward,
+resets of finished episodes) and ``step+observe`` (plus all PMF-image observations, the masks
+and the critic state, as the RL faces produce them). Actions are uniformly random indices,
+illegal ones executed as "stay" (the mask check is part of the step). Median over repeats.
+"""
+
+from __future__ import annotations
+
+import platform
+import statistics
+import time
+from typing import Optional, Sequence
+
+import torch
+from tqdm import tqdm
+
+from hmars_rl.envs.config import EnvConfig, MapConfig
+from hmars_rl.envs.core import SearchCore
+from hmars_rl.envs.factory import build_grid, build_world
+
+
+def bench_config(map_name: str, maps_dir: Optional[str]) -> EnvConfig:
+    """The benchmark's env: 2 drones + 2 humans, sensor radius 3, on the named map."""
+    cfg = EnvConfig()
+    if map_name == "procedural64":
+        cfg.map = MapConfig(source="procedural", generator="city", height=64, width=64, seed=0)
+    else:
+        cfg.map = MapConfig(source="file", name=map_name, maps_dir=maps_dir)
+    cfg.drones.sensor_radius = 3.0
+    cfg.humans.sensor_radius = 3.0
+    return cfg
+
+
+def _time_steps(core: SearchCore, actions: torch.Tensor, observe: bool) -> float:
+    t0 = time.perf_counter()
+    for a in actions:
+        res = core.step(a)
+        done = res.terminated | res.truncated
+        if done.any():
+            core.reset(done)
+        if observe:
+            core.observe()
+    return time.perf_counter() - t0
+
+
+def run_env_benchmark(*, batch_sizes: Sequence[int] = (1, 64, 256, 1024), steps: int = 200, repeats: int = 5,
+                      maps: Sequence[str] = ("procedural64", "Boston_0_256"), maps_dir: Optional[str] = None,
+                      progress: bool = True) -> dict:
+    """Run the throughput benchmark; returns rows of medians plus the machine it ran on."""
+    rows = []
+    cases = [(m, b) for m in maps for b in batch_sizes]
+    worlds = {}
+    for m, b in tqdm(cases, desc="env benchmark", disable=not progress):
+        cfg = bench_config(m, maps_dir)
+        if m not in worlds:
+            worlds[m] = build_world(build_grid(cfg.map), cfg.hierarchy)
+        core = SearchCore(cfg, [worlds[m]], b)
+        core.reset(seed=0)
+        gen = torch.Generator().manual_seed(0)
+        actions = torch.randint(0, core.n_actions, (steps, b, core.A), generator=gen)
+        _time_steps(core, actions[: max(1, steps // 10)], observe=True)  # warm-up
+        row = {"map": m, "batch_size": b, "agents": core.A, "steps": steps, "repeats": repeats}
+        for observe in (False, True):
+            # Fewer observed steps at large sizes: observing dominates and the median is stable.
+            n = steps if not observe else max(10, steps // 4)
+            secs = [_time_steps(core, actions[:n], observe) for _ in range(repeats)]
+            med = statistics.median(secs)
+            key = "step+observe" if observe else "step"
+            row[key] = {"env_steps_per_s": round(b * n / med, 1), "agent_steps_per_s": round(b * n * core.A / med, 1),
+                        "ms_per_batched_step": round(1000 * med / n, 3)}
+        rows.append(row)
+        if progress:
+            tqdm.write(f"{m:>14} B={b:<5} step {row['step']['env_steps_per_s']:>12,.0f} env-steps/s   "
+                       f"step+observe {row['step+observe']['env_steps_per_s']:>10,.0f}")
+    return {
+        "benchmark": "env throughput",
+        "machine": {"cpus": torch.get_num_threads(), "torch": torch.__version__, "python": platform.python_version(),
+                    "processor": platform.processor() or platform.machine()},
+        "rows": rows,
+    }
