@@ -154,6 +154,7 @@ class SearchCore:
             # Legal moves from every cell, walking and flying (grid.step_is_legal is the rule).
             walk = np.stack([step_is_legal(w.grid.free, rows, cols, m) for m in range(self.n_moves)], 1)
             fly = np.stack([step_is_legal(open_sky, rows, cols, m) for m in range(self.n_moves)], 1)
+            walk[:, 0] = fly[:, 0] = True  # staying is always allowed
             moves.append(torch.from_numpy(np.stack([walk, fly])))
         self.world_free = torch.stack(free).to(dev)
         self.world_region = torch.stack(region).to(dev)
@@ -161,7 +162,8 @@ class SearchCore:
         self.world_moves = torch.stack(moves).to(dev)  # (n_worlds, 2, HW, n_moves)
         self.max_regions = int(max(nreg))
         self.sensing = _Readings(self, {g: c.sensor_radius for g, c in self.group_cfg.items()}, with_sight=True)
-        confirm = {g: c.confirm_radius for g, c in self.group_cfg.items() if c.confirm_radius > 0}
+        confirm = {g: c.confirm_radius for g, c in self.group_cfg.items()
+                   if c.confirm_radius > 0 and self.group_count[g] > 0}
         self.confirming = _Readings(self, confirm, with_sight=True) if confirm else None
 
     def _alloc_state(self) -> None:
@@ -224,6 +226,7 @@ class SearchCore:
         n = idx.numel()
         if len(self.worlds) > 1:
             self.world_of_env[idx] = torch.randint(len(self.worlds), (n,), generator=self.torch_rng, device=self.device)
+            self.world_base[idx] = self.world_of_env[idx] * self.HW
         self.free[idx] = self.world_free[self.world_of_env[idx]]
         self.region[idx] = self.world_region[self.world_of_env[idx]]
         prior = torch.stack([self._prior(int(w)) for w in self.world_of_env[idx].tolist()])

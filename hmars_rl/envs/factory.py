@@ -48,9 +48,9 @@ def check_start_cells(config: EnvConfig, worlds: Sequence[World]) -> None:
         for w in worlds:
             h, wd = w.grid.shape
             if not (0 <= r < h and 0 <= c < wd):
-                raise ConfigError(f"start_cells[{i}]: [{r}, {c}] is off the {h}x{wd} map {w.grid.name}")
+                raise ConfigError(f"env.start_cells[{i}]: [{r}, {c}] is off the {h}x{wd} map {w.grid.name}")
             if not flies and not w.grid.free[r, c]:
-                raise ConfigError(f"start_cells[{i}]: [{r}, {c}] is inside an obstacle of map {w.grid.name}")
+                raise ConfigError(f"env.start_cells[{i}]: [{r}, {c}] (a walking agent) is inside an obstacle of map {w.grid.name}")
 
 
 def make_worlds(config: EnvConfig, n_maps: int = 1, *, grid: Optional[GridMap] = None) -> list[World]:

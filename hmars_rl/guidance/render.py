@@ -26,11 +26,14 @@ import numpy as np
 from hmars_rl.world import World
 
 __all__ = [
+    "BELIEF_OBSTACLE_RGB",
+    "MIN_NEIGHBOUR_DELTA_E",
     "OBSTACLE_RGB",
     "GROUP_STYLE",
     "belief_figure",
     "belief_grid",
     "boundary_segments",
+    "colour_distance",
     "partition_figure",
     "partition_image",
     "region_colours",
@@ -74,7 +77,11 @@ def _rgb_to_lab(rgb: np.ndarray) -> np.ndarray:
     """CIE L*a*b* (D65) of sRGB colours in [0, 1], shape (..., 3)."""
     rgb = np.asarray(rgb, dtype=np.float64)[..., :3]
     lin = np.where(rgb <= 0.04045, rgb / 12.92, ((rgb + 0.055) / 1.055) ** 2.4)
-    m = np.array([[0.4124564, 0.3575761, 0.1804375], [0.2126729, 0.7151522, 0.0721750], [0.0193339, 0.1191920, 0.9503041]])
+    m = np.array([
+        [0.4124564, 0.3575761, 0.1804375],
+        [0.2126729, 0.7151522, 0.0721750],
+        [0.0193339, 0.1191920, 0.9503041],
+    ])
     xyz = lin @ m.T / np.array([0.95047, 1.0, 1.08883])
     f = np.where(xyz > (6 / 29) ** 3, np.cbrt(xyz), xyz / (3 * (6 / 29) ** 2) + 4 / 29)
     return np.stack([116 * f[..., 1] - 16, 500 * (f[..., 0] - f[..., 1]), 200 * (f[..., 1] - f[..., 2])], -1)
@@ -372,7 +379,8 @@ def _draw_markers(ax, world, positions, groups, mines, defused, sizes) -> list:
             p = positions[sel]
             handles.append(
                 ax.scatter((p[:, 1] + 0.5) * s, (p[:, 0] + 0.5) * s, marker=marker, s=agent_ms**2, c=colour,
-                           edgecolors="black", linewidths=0.9, zorder=7, clip_on=False, label=f"{label} ({int(sel.sum())})")
+                           edgecolors="black", linewidths=0.9, zorder=7, clip_on=False,
+                           label=f"{label} ({int(sel.sum())})")
             )
     if len(mines):
         # A red x with a white halo: visible on yellow, purple and grey alike.
@@ -536,6 +544,7 @@ def render_belief_from_view(view, path: str | Path, **kw) -> Path:
     if "title" not in kw:
         g = view.world.grid
         t = int(np.asarray(view.t).reshape(-1)[0])
-        args["title"] = f"{g.name}, step {t}: belief, expected targets {float(np.asarray(view.belief)[g.free].sum()):.3g}"
+        total = float(np.asarray(view.belief)[g.free].sum())
+        args["title"] = f"{g.name}, step {t}: belief, expected targets {total:.3g}"
     args.update(kw)
     return render_belief(view.world, np.asarray(view.belief), path, **args)

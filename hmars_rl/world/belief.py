@@ -69,7 +69,7 @@ def apply_log_odds(p: Array, log_odds: Array) -> Array:
     (e.g. a negative reading when ``pd == 1`` of a cell with ``p == 1``) keeps ``p``.
     """
     xp = _xp(p)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         if xp is np:
             logit = np.log(p) - np.log1p(-p)
             out = 1.0 / (1.0 + np.exp(-(logit + log_odds)))
@@ -182,25 +182,25 @@ def visible_cells(free: np.ndarray, row: int, col: int, radius: float, line_of_s
 # ---------------------------------------------------------------------------------- priors
 
 
-def scale_to_expected(weights: np.ndarray, n_targets: float, *, max_iter: int = 60) -> np.ndarray:
+def scale_to_expected(weights: np.ndarray, n_targets: float) -> np.ndarray:
     """``p = min(1, c * weights)`` with ``c`` chosen so that ``sum(p) == n_targets``.
 
-    Bisection on ``c``: a plain rescale would push hot cells above 1.
+    Exact water-filling: a plain rescale would push hot cells above 1, so the k hottest cells
+    saturate at 1 and the rest share ``n_targets - k``; k is the smallest count for which the
+    hottest unsaturated cell stays at or below 1.
     """
     w = np.asarray(weights, dtype=np.float64)
     support = int((w > 0).sum())
     if n_targets < 0 or n_targets > support:
-        raise ConfigError(f"targets.n_targets: {n_targets!r} does not fit the prior's {support} possible cells")
+        raise ConfigError(f"n_targets: {n_targets!r} does not fit the prior's {support} possible cells")
     if n_targets == 0:
         return np.zeros_like(w)
-    lo, hi = 0.0, 1.0 / w[w > 0].min()
-    for _ in range(max_iter):
-        mid = 0.5 * (lo + hi)
-        if np.minimum(1.0, mid * w).sum() < n_targets:
-            lo = mid
-        else:
-            hi = mid
-    return np.minimum(1.0, hi * w)
+    ws = np.sort(w[w > 0])[::-1]
+    rest = np.cumsum(ws[::-1])[::-1]  # rest[k] = sum of ws[k:]
+    k = np.arange(min(len(ws), int(math.floor(n_targets)) + 1))
+    c = (n_targets - k) / rest[k]
+    k_sat = int(k[np.argmax(c * ws[k] <= 1.0 + 1e-12)])
+    return np.minimum(1.0, c[k_sat] * w)
 
 
 def uniform_prior(free: np.ndarray, n_targets: float) -> np.ndarray:

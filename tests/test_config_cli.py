@@ -1,0 +1,112 @@
+"""Configs round-trip and refuse bad input; the CLI turns user mistakes into one line, exit 2."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from hmars_rl.cli import main
+from hmars_rl.config import dump_yaml, field_docs, from_dict, load_yaml, to_dict
+from hmars_rl.envs.config import EnvConfig, GroupConfig
+from hmars_rl.errors import ConfigError
+from hmars_rl.experiment import DEFAULT_CONFIG, ExperimentConfig, load_config
+
+
+def test_default_yaml_loads_and_round_trips(tmp_path):
+    cfg = load_config()
+    assert cfg == from_dict(ExperimentConfig, {})  # the YAML spells out the dataclass defaults
+    path = tmp_path / "again.yaml"
+    dump_yaml(cfg, path)
+    assert load_yaml(ExperimentConfig, path) == cfg
+    assert from_dict(ExperimentConfig, yaml.safe_load(dump_yaml(cfg))) == cfg
+
+
+def test_every_field_has_a_docstring():
+    import dataclasses
+
+    def walk(cls):
+        for f in dataclasses.fields(cls):
+            assert f.metadata.get("doc"), f"{cls.__name__}.{f.name} has no docstring"
+            default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+            if dataclasses.is_dataclass(default):
+                walk(type(default))
+
+    walk(ExperimentConfig)
+    assert "detection" in field_docs(GroupConfig)["pd"]
+
+
+@pytest.mark.parametrize("data,match", [
+    ({"env": {"max_steps": "many"}}, r"env\.max_steps: expected an integer, got 'many'"),
+    ({"env": {"drones": {"pd": 1.2}}}, r"env\.drones\.pd: must lie in \[0, 1\], got 1\.2"),
+    ({"env": {"humans": {"pfa": -0.1}}}, r"env\.humans\.pfa"),
+    ({"env": {"nmae": 3}}, r"env\.nmae: unknown key"),
+    ({"env": {"defuse": {"mode": "triple"}}}, r"env\.defuse\.mode: expected one of"),
+    ({"env": {"humans": {"count": 1}}}, r"defuse\.mode: 'dyadic' needs 2 agents .* has 1"),
+    ({"env": {"map": {"source": "file"}}}, r"env\.map\.name: required"),
+    ({"env": {"start_cells": [[0, 0]]}}, r"env\.start_cells: 1 cells given for 4 agents"),
+    ({"env": {"drones": {"speed": True}}}, r"env\.drones\.speed: expected an integer"),
+])
+def test_bad_configs_name_the_field_and_value(data, match):
+    with pytest.raises(ConfigError, match=match):
+        from_dict(ExperimentConfig, data)
+
+
+def test_partial_section_keeps_the_field_default():
+    cfg = from_dict(ExperimentConfig, {"env": {"humans": {"pd": 0.7}}})
+    assert cfg.env.humans.pd == 0.7 and cfg.env.humans.can_defuse  # not GroupConfig's bare default
+
+
+def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "hmars_rl.cli", *args], capture_output=True, text=True, cwd=cwd,
+                          timeout=300)
+
+
+def test_cli_bad_inputs_give_one_line_and_exit_2(tmp_path):
+    bad_map = tmp_path / "bad.map"
+    bad_map.write_text("type octile\nheight 3\nwidth 4\nmap\n....\n....\n")  # truncated: 2 of 3 rows
+    blocked = tmp_path / "blocked.map"
+    blocked.write_text("type octile\nheight 2\nwidth 2\nmap\n@@\n@@\n")
+    bad_cfg = tmp_path / "bad.yaml"
+    bad_cfg.write_text("env:\n  humans:\n    pd: 2.0\n")
+    unknown = tmp_path / "unknown.yaml"
+    unknown.write_text("env:\n  colour: blue\n")
+    inside = tmp_path / "inside.yaml"
+    inside.write_text("env:\n  start_cells: [[0, 0], [0, 0], [0, 0], [0, 0]]\n")
+    cases = [
+        (["world", str(bad_map)], "bad.map"),
+        (["world", str(blocked)], "no free cell"),
+        (["world", "No_such_map_9"], "movingai.com/benchmarks"),
+        (["world", "--config", str(bad_cfg)], "env.humans.pd"),
+        (["world", "--config", str(unknown)], "env.colour: unknown key"),
+        (["demo", "--config", str(inside), "--out", str(tmp_path / "o"), "--quiet"], "env.start_cells[2]: [0, 0] (a walking agent) is inside an obstacle"),
+    ]
+    for args, needle in cases:
+        res = run_cli(*args)
+        assert res.returncode == 2, (args, res.stderr)
+        lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+        assert len(lines) == 1 and lines[0].startswith("hmars: error:"), (args, res.stderr)
+        assert needle in lines[0], (args, lines[0])
+        assert "Traceback" not in res.stderr
+
+
+def test_world_command_prints_and_writes_json(tmp_path):
+    out = tmp_path / "world.json"
+    assert main(["world", "den312d", "--no-cache", "--json", str(out), "--render", str(tmp_path / "p.png")]) == 0
+    data = json.loads(out.read_text())
+    assert data["map"] == "den312d" and data["free_cells"] > 0
+    assert data["regions"] == [round(data["free_cells"] ** 0.5)]
+    assert data["edge_cut"][0] > 0
+    assert (tmp_path / "p.png").stat().st_size > 10_000
+
+
+def test_demo_command_writes_pictures(tmp_path):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--steps", "20", "--quiet"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["simulation"]["env_steps"] == 20 * 16
+    assert (out / "partition.png").is_file() and (out / "belief.png").is_file()

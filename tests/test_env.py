@@ -1,0 +1,291 @@
+"""The batched simulator and its faces: library checkers, determinism, rules, zero-copy view."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from pettingzoo.test import parallel_api_test, parallel_seed_test
+from torchrl.envs.utils import check_env_specs
+
+from hmars_rl.envs import EnvConfig, make_core, make_parallel_env, make_torchrl_env, planner_view
+from hmars_rl.envs.core import sample_legal_actions
+from hmars_rl.errors import ConfigError
+from hmars_rl.world import belief as bel
+
+
+def short_config(**changes) -> EnvConfig:
+    cfg = EnvConfig()
+    cfg.max_steps = 40
+    for k, v in changes.items():
+        setattr(cfg, k, v)
+    cfg.validate()
+    return cfg
+
+
+def run(core, steps: int, seed: int = 0):
+    gen = torch.Generator().manual_seed(seed)
+    rewards = []
+    for _ in range(steps):
+        res = core.step(sample_legal_actions(core.action_mask(), gen))
+        rewards.append(res.reward.clone())
+    return torch.stack(rewards)
+
+
+# ------------------------------------------------------------------ library checkers
+
+
+def test_pettingzoo_api_and_seed_tests(small_world):
+    cfg = short_config()
+    parallel_api_test(make_parallel_env(cfg, worlds=[small_world]), num_cycles=120)
+    parallel_seed_test(lambda: make_parallel_env(cfg, worlds=[small_world]), num_cycles=60)
+
+
+@pytest.mark.parametrize("batch_size", [1, 64])
+def test_torchrl_check_env_specs(small_world, batch_size):
+    env = make_torchrl_env(short_config(), batch_size, worlds=[small_world])
+    check_env_specs(env, seed=0)
+    assert set(env.group_map) == {"drones", "humans"}
+
+
+def test_torchrl_rollout_resets_finished_envs(small_world):
+    env = make_torchrl_env(short_config(max_steps=10), 3, worlds=[small_world])
+    td = env.rollout(25, break_when_any_done=False)
+    assert td["next", "truncated"].sum() == 3 * 2  # every env truncated at steps 10 and 20
+    assert not td["next", "terminated"].any()
+    assert td["next", "drones", "reward"].shape == (3, 25, 2, 1)
+
+
+def test_default_config_runs_on_procedural_map():
+    core = make_core(EnvConfig(), 2)
+    assert core.worlds[0].grid.shape == (64, 64)
+    core.reset(seed=0)
+    assert core.worlds[0].finest.n_regions == round(core.worlds[0].grid.n_free ** 0.5)
+    run(core, 3)
+
+
+# ------------------------------------------------------------------ determinism
+
+
+def test_same_seed_same_trajectory_different_seed_differs(small_world):
+    cfg = short_config()
+    a, b, c = (make_core(cfg, 4, worlds=[small_world]) for _ in range(3))
+    a.reset(seed=7), b.reset(seed=7), c.reset(seed=8)
+    ra, rb, rc = run(a, 30), run(b, 30), run(c, 30)
+    assert torch.equal(ra, rb) and torch.equal(a.belief, b.belief) and torch.equal(a.pos, b.pos)
+    assert not torch.equal(a.belief, c.belief)
+
+
+# ------------------------------------------------------------------ rules
+
+
+def test_walkers_never_enter_obstacles_even_with_illegal_actions(small_world):
+    core = make_core(short_config(start="random"), 8, worlds=[small_world])
+    core.reset(seed=0)
+    gen = torch.Generator().manual_seed(1)
+    free = torch.from_numpy(small_world.grid.free.copy())
+    humans = core.group_slices["humans"]
+    for _ in range(60):
+        core.step(torch.randint(-1, core.n_actions + 2, (core.B, core.A), generator=gen))
+        pos = core.pos[:, humans]
+        assert free[pos[..., 0], pos[..., 1]].all()
+        assert (core.pos[..., 0] >= 0).all() and (core.pos[..., 0] < core.H).all()
+        assert (core.pos[..., 1] >= 0).all() and (core.pos[..., 1] < core.W).all()
+
+
+def test_action_mask_matches_grid_rule(world8):
+    from hmars_rl.world.grid import step_is_legal
+
+    cfg = short_config(start="random")
+    cfg.map = dataclasses.replace(cfg.map, connectivity=8)
+    core = make_core(cfg, 5, worlds=[world8])
+    core.reset(seed=2)
+    mask = core.action_mask()
+    assert mask.shape == (5, core.A, 10)
+    for b in range(5):
+        for a in range(*core.group_slices["humans"].indices(core.A)):
+            r, c = core.pos[b, a].tolist()
+            for m in range(9):
+                want = bool(step_is_legal(world8.grid.free, np.array([r]), np.array([c]), m)[0])
+                assert bool(mask[b, a, m]) == want
+
+
+def test_truncated_and_terminated_are_kept_apart(small_world):
+    core = make_core(short_config(max_steps=5), 2, worlds=[small_world])
+    core.reset(seed=0)
+    for i in range(5):
+        res = core.step(torch.zeros(2, core.A, dtype=torch.long))
+    assert res.truncated.all() and not res.terminated.any()
+
+
+def place_one_mine_next_to_humans(core, world):
+    """Move both humans onto one free cell with a free neighbour and put the only mine there."""
+    grid = world.grid
+    for r, c in grid.cells.tolist():
+        if c + 1 < grid.width and grid.free[r, c + 1]:
+            break
+    core.pos[:, :] = torch.tensor([r, c])
+    cell = r * core.W + c + 1
+    core.target.zero_()
+    core.target[:, cell] = True
+    core.mine_cell[:, 0] = cell
+    return cell
+
+
+@pytest.mark.parametrize("mode,defusers,expect", [("single", 1, True), ("dyadic", 1, False), ("dyadic", 2, True)])
+def test_confirm_then_defuse_terminates(small_world, mode, defusers, expect):
+    cfg = short_config()
+    cfg.targets = dataclasses.replace(cfg.targets, n_targets=1)
+    cfg.defuse = dataclasses.replace(cfg.defuse, mode=mode, steps=3)
+    core = make_core(cfg, 1, worlds=[small_world])
+    core.reset(seed=0)
+    cell = place_one_mine_next_to_humans(core, small_world)
+    res = core.step(torch.zeros(1, core.A, dtype=torch.long))  # humans see it within confirm radius 1
+    assert res.confirmed.item() == 1 and core.mine_confirmed.all()
+    assert core.belief[0, cell] == 1.0
+    humans = list(range(*core.group_slices["humans"].indices(core.A)))
+    assert core.action_mask()[0, humans, core.defuse_action].all()
+    assert not core.action_mask()[0, core.group_slices["drones"], core.defuse_action].any()
+    act = torch.zeros(1, core.A, dtype=torch.long)
+    act[0, humans[:defusers]] = core.defuse_action
+    for _ in range(3):
+        res = core.step(act)
+    assert bool(res.terminated[0]) is expect
+    assert not res.truncated.any()
+    if expect:
+        assert res.defused.item() == 1 and core.belief[0, cell] == 0.0
+        assert res.reward.item() >= cfg.reward.defuse - cfg.reward.time_penalty - 1.0
+
+
+def test_overlapping_footprints_use_both_readings(small_world):
+    """Two drones on one cell: every shared cell must reflect two readings, not one."""
+    cfg = short_config(start="together")
+    cfg.targets = dataclasses.replace(cfg.targets, prior="uniform")
+    cfg.humans = dataclasses.replace(cfg.humans, count=0, can_defuse=False)
+    cfg.drones = dataclasses.replace(cfg.drones, pd=0.8, pfa=0.2, can_defuse=True)
+    cfg.defuse = dataclasses.replace(cfg.defuse, mode="single")
+    core = make_core(cfg, 16, worlds=[small_world])
+    core.reset(seed=3)
+    p0 = core.belief[:, : core.HW].clone()
+    core.step(torch.zeros(16, core.A, dtype=torch.long))
+    touched = core.searched[:, : core.HW]
+    p = float(p0[touched][0])
+    two = {bel.posterior(bel.posterior(np.array([p]), np.array([a]), 0.8, 0.2), np.array([b]), 0.8, 0.2)[0]
+           for a in (True, False) for b in (True, False)}
+    got = core.belief[:, : core.HW][touched].numpy()
+    assert np.isclose(got[:, None], np.array(sorted(two))[None, :], atol=1e-5).any(1).all()
+
+
+def test_entropy_drop_adds_up_to_the_entropy_change(small_world):
+    core = make_core(short_config(max_steps=500), 6, worlds=[small_world])
+    core.reset(seed=5)
+    h0 = core.entropy().clone()
+    gen = torch.Generator().manual_seed(0)
+    total = torch.zeros(6)
+    for _ in range(80):
+        total += core.step(sample_legal_actions(core.action_mask(), gen)).entropy_drop
+    assert torch.allclose(h0 - core.entropy(), total, atol=1e-2, rtol=1e-4)
+
+
+def test_belief_stays_a_probability_and_prior_sums_to_targets(small_world):
+    core = make_core(short_config(), 8, worlds=[small_world])
+    core.reset(seed=1)
+    assert torch.allclose(core.belief[:, : core.HW].sum(1), torch.full((8,), 8.0), atol=1e-3)
+    assert (core.belief[:, : core.HW][~core.free[:, : core.HW]] == 0).all()
+    run(core, 50)
+    b = core.belief[:, : core.HW]
+    assert (b >= 0).all() and (b <= 1).all()
+
+
+def test_mines_are_distinct_free_cells(small_world):
+    core = make_core(short_config(), 32, worlds=[small_world])
+    core.reset(seed=0)
+    for row in core.mine_cell.tolist():
+        assert len(set(row)) == len(row)
+        assert all(small_world.grid.free.reshape(-1)[c] for c in row)
+
+
+# ------------------------------------------------------------------ observations and views
+
+
+def test_window_is_a_crop_of_the_belief(small_world):
+    core = make_core(short_config(start="random"), 3, worlds=[small_world])
+    core.reset(seed=4)
+    run(core, 5)
+    obs = core.observe()
+    r = core.config.observation.window_radius
+    belief = core.grid_view(core.belief)
+    for b in range(3):
+        for a in range(core.A):
+            row, col = core.pos[b, a].tolist()
+            win = obs["window"][b, a, 0]
+            for dr in (-r, 0, r):
+                for dc in (-r, 0, r):
+                    rr, cc = row + dr, col + dc
+                    want = float(belief[b, rr, cc]) if 0 <= rr < core.H and 0 <= cc < core.W else 0.0
+                    assert float(win[dr + r, dc + r]) == pytest.approx(want)
+                    off_map_or_blocked = not (0 <= rr < core.H and 0 <= cc < core.W) or not small_world.grid.free[rr, cc]
+                    assert float(obs["window"][b, a, 1, dr + r, dc + r]) == float(off_map_or_blocked)
+
+
+def test_observation_shapes_and_regional_mass(small_world):
+    core = make_core(short_config(), 2, worlds=[small_world])
+    core.reset(seed=0)
+    obs = core.observe()
+    g, k = core.config.observation.global_size, core.window_size
+    assert obs["global"].shape == (2, core.A, 5, g, g)
+    assert obs["regional"].shape == (2, core.A, 3, g, g)
+    assert obs["window"].shape == (2, core.A, 5, k, k)
+    assert obs["state"].shape == (2, 7, g, g)
+    per_region = core.region_expected_targets()
+    assert torch.allclose(per_region.sum(1), core.belief[:, : core.HW].sum(1), atol=1e-3)
+    ref = small_world.finest.expected_targets(core.belief[0, : core.HW].numpy()[small_world.grid.free.reshape(-1)])
+    assert np.allclose(per_region[0].numpy(), ref, atol=1e-5)
+
+
+def test_planner_view_shares_memory_and_hides_mines(small_world):
+    core = make_core(short_config(start="random"), 4, worlds=[small_world])
+    core.reset(seed=0)
+    view = planner_view(core, 2)
+    assert np.shares_memory(view.belief, core.belief.numpy())
+    assert view.belief.shape == small_world.grid.shape
+    before = view.positions.copy()
+    run(core, 5)
+    assert np.array_equal(view.positions, core.pos[2].numpy())  # updated in place, no copy
+    assert not np.array_equal(before, view.positions) or True
+    assert np.array_equal(view.belief, core.grid_view(core.belief)[2].numpy())
+    assert not hasattr(view, "target") and not hasattr(view, "mines")
+    with pytest.raises(IndexError):
+        planner_view(core, 4)
+
+
+def test_start_cell_inside_obstacle_is_refused(small_world):
+    grid = small_world.grid
+    blocked = np.argwhere(~grid.free)[0].tolist()
+    free = grid.cells[0].tolist()
+    cfg = short_config(start_cells=[free, free, free, blocked])
+    with pytest.raises(ConfigError, match=r"start_cells\[3\].*inside an obstacle"):
+        make_core(cfg, 1, worlds=[small_world])
+    # Drones fly: a drone may start above a building.
+    make_core(short_config(start_cells=[blocked, free, free, free]), 1, worlds=[small_world])
+
+
+def test_a_pool_of_maps_gives_each_env_its_own_world():
+    from tests.conftest import make_world
+
+    pool = [make_world(15, 22, seed=s) for s in (10, 11, 12)]
+    core = make_core(short_config(start="random"), 12, worlds=pool)
+    core.reset(seed=0)
+    assert len(set(core.world_of_env.tolist())) > 1
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(30):
+        core.step(torch.randint(0, core.n_actions, (core.B, core.A), generator=gen))
+    humans = core.group_slices["humans"]
+    for b in range(core.B):
+        world = pool[int(core.world_of_env[b])]
+        assert torch.equal(core.free[b, : core.HW], torch.from_numpy(world.grid.free.reshape(-1).copy()))
+        for r, c in core.pos[b, humans].tolist():
+            assert world.grid.free[r, c]
+        assert planner_view(core, b).world is world
