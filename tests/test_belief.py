@@ -74,10 +74,24 @@ def test_repeated_negative_readings_drive_a_cell_to_zero(p, pd, pfa):
 def test_summed_log_odds_equal_sequential_updates(p, readings, pd, pfa):
     seq = np.array([p])
     for r in readings:
-        seq = bel.posterior(seq, np.array([r]), pd, pfa)
+        seq = bel.posterior(seq, np.array([r]), pd, pfa, limit=None)
     total = sum(float(bel.reading_log_odds(np.array(r), pd, pfa)) for r in readings)
-    fused = bel.apply_log_odds(np.array([p]), total)
+    fused = bel.apply_log_odds(np.array([p]), total, limit=None)
     assert fused[0] == pytest.approx(seq[0], rel=1e-9, abs=1e-12)
+
+
+def test_noisy_evidence_never_makes_a_float32_cell_certain():
+    x = torch.tensor([0.5])
+    for _ in range(40):
+        x = bel.posterior(x, torch.tensor([True]), 0.99, 0.10)
+    assert 0.999 < float(x) < 1.0
+    y = bel.posterior(x, torch.tensor([False]), 0.99, 0.10)
+    assert float(y) < float(x)  # the cell can still recover
+    # Without the limit float32 saturates at exactly 1 and a miss can no longer lower it.
+    z = torch.tensor([0.5])
+    for _ in range(40):
+        z = bel.posterior(z, torch.tensor([True]), 0.99, 0.10, limit=None)
+    assert float(z) == 1.0
 
 
 def test_entropy_closed_form_and_bounds():

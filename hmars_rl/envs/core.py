@@ -40,6 +40,11 @@ class StepResult:
     entropy_drop: torch.Tensor  # (B,) nats of belief entropy removed this step
 
 
+def _rows(table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``table[index]`` along the first dimension (index_select is much faster than indexing)."""
+    return torch.index_select(table, 0, index.reshape(-1)).reshape(index.shape + table.shape[1:])
+
+
 class _Readings:
     """The cells every agent of some groups reads in one step, laid out side by side.
 
@@ -79,9 +84,9 @@ class _Readings:
     def cells(self, core: "SearchCore", pos_flat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Flat cells (B, R) read this step (unseen ones point to the dummy slot) and the seen mask."""
         base = core.world_base[:, None]
-        seen = torch.cat([self.tables[g][base + pos_flat[:, core.group_slices[g]]].reshape(core.B, -1)
+        seen = torch.cat([_rows(self.tables[g], base + pos_flat[:, core.group_slices[g]]).reshape(core.B, -1)
                           for g in self.groups], 1)
-        flat = torch.where(seen, pos_flat[:, self.agent] + self.offset, torch.full_like(seen, core.HW, dtype=torch.long))
+        flat = torch.where(seen, torch.index_select(pos_flat, 1, self.agent) + self.offset, core.HW)
         return flat, seen
 
 
@@ -135,8 +140,6 @@ class SearchCore:
         self.can_defuse = torch.tensor([g.can_defuse for g in per_agent], device=dev)
         self.is_drone = torch.tensor([g == "drones" for g in self.agent_group], device=dev)
         self.move_delta = torch.as_tensor(MOVES[: self.n_moves].copy(), device=dev)
-        flat_delta = self.move_delta[:, 0] * self.W + self.move_delta[:, 1]
-        self.action_flat_delta = torch.cat([flat_delta, torch.zeros(1, dtype=torch.long, device=dev)])
         r = self.config.observation.window_radius
         dr, dc = torch.meshgrid(torch.arange(-r, r + 1, device=dev), torch.arange(-r, r + 1, device=dev), indexing="ij")
         self.window_offsets = torch.stack([dr.reshape(-1), dc.reshape(-1)], 1)
@@ -183,9 +186,10 @@ class SearchCore:
         self.goal_region = torch.full((B, A), -1, dtype=torch.long, device=dev)
         self.t = torch.zeros(B, dtype=torch.long, device=dev)
         self.last_action = torch.zeros(B, A, dtype=torch.long, device=dev)
-        # Scratch for summing evidence per cell; always all-zero between steps.
+        # Scratch per cell: evidence sums and first-copy marks; only cells written this step are read.
         self._evidence = torch.zeros(B, self.HW + 1, device=dev)
-        self._count = torch.zeros(B, self.HW + 1, device=dev)
+        self._scratch = torch.zeros(B, self.HW + 1, device=dev)
+        self._order = torch.zeros(B, 0, device=dev)
         self._mask: Optional[torch.Tensor] = None
 
     # ------------------------------------------------------------------ helpers
@@ -285,7 +289,7 @@ class SearchCore:
     def action_mask(self) -> torch.Tensor:
         """(B, A, n_actions) bool: legal moves (first sub-step), stay, and defuse where possible."""
         if self._mask is None:
-            moves = self.world_moves.view(-1, self.n_moves)[self._move_table_rows()]
+            moves = _rows(self.world_moves.view(-1, self.n_moves), self._move_table_rows())
             self._mask = torch.cat([moves, self._defusable().any(-1, keepdim=True)], -1)
         return self._mask
 
@@ -315,17 +319,12 @@ class SearchCore:
         self.last_action.copy_(actions)
         self._move(actions)
         pos_flat = self.pos_flat()
-        read_flat, read_seen = self.sensing.cells(self, pos_flat)
-        flat, seen = read_flat, read_seen
+        entropy_drop = self._sense(*self.sensing.cells(self, pos_flat))
+        newly_confirmed = torch.zeros(self.B, dtype=torch.long, device=self.device)
         if self.confirming is not None:
-            confirm_flat, confirm_seen = self.confirming.cells(self, pos_flat)
-            flat, seen = torch.cat([read_flat, confirm_flat], 1), torch.cat([read_seen, confirm_seen], 1)
-        p_before = self._lookup(self.belief, flat)
-        self._sense(read_flat, read_seen, p_before[:, : read_flat.shape[1]])
-        newly_confirmed = (self._confirm(confirm_flat, confirm_seen) if self.confirming is not None
-                           else torch.zeros(self.B, dtype=torch.long, device=self.device))
+            confirm_drop, newly_confirmed = self._confirm(*self.confirming.cells(self, pos_flat))
+            entropy_drop = entropy_drop + confirm_drop
         newly_defused = self._defuse(actions)
-        entropy_drop = self._entropy_drop(flat, seen, p_before)
         self.t += 1
         self._mask = None
         rw = self.config.reward
@@ -337,51 +336,63 @@ class SearchCore:
 
     def _move(self, actions: torch.Tensor) -> None:
         table = self.world_moves.view(-1)
-        step = self.action_flat_delta[actions]
         move = torch.where(actions < self.n_moves, actions, torch.zeros_like(actions))
-        delta = self.move_delta[move]
+        delta = _rows(self.move_delta, move)
         for sub in range(int(self.speed.max())):
-            legal = table[self._move_table_rows() * self.n_moves + move]
-            go = (self.speed > sub)[None, :] & legal & (step != 0)
+            legal = torch.take(table, self._move_table_rows() * self.n_moves + move)
+            go = (self.speed > sub)[None, :] & legal & (move != 0)
             # In place: planner views share this memory.
             self.pos.add_(delta * go[..., None])
 
-    def _sense(self, flat: torch.Tensor, seen: torch.Tensor, p: torch.Tensor) -> None:
-        """Noisy readings of every agent's footprint, fused by adding log-likelihood ratios.
+    def _first_copies(self, flat: torch.Tensor) -> torch.Tensor:
+        """(B, R) True on one copy of every distinct cell of ``flat`` (for per-cell sums)."""
+        order = self._arange_like(flat)
+        self._scratch.scatter_(1, flat, order)
+        return self._lookup(self._scratch, flat) == order
 
-        Summing the evidence per cell makes overlapping footprints exact (independent
-        readings multiply their likelihoods) in one batched update.
+    def _arange_like(self, flat: torch.Tensor) -> torch.Tensor:
+        n = flat.shape[1]
+        if self._order.shape[1] < n:
+            self._order = torch.arange(n, device=self.device, dtype=torch.float32).expand(self.B, n).contiguous()
+        return self._order[:, :n]
+
+    def _sense(self, flat: torch.Tensor, seen: torch.Tensor) -> torch.Tensor:
+        """Noisy readings of every agent's footprint, fused by adding log-likelihood ratios;
+        returns the (B,) entropy removed.
+
+        Summing the evidence per cell makes overlapping footprints exact (independent readings
+        multiply their likelihoods) in one batched update. Unseen cells point to the dummy slot,
+        whose values are never read back.
         """
         rd = self.sensing
+        p = self._lookup(self.belief, flat)
         mine = self._lookup(self.target, flat)
         u = torch.rand(flat.shape, generator=self.torch_rng, device=self.device)
-        positive = u < torch.where(mine, rd.pd, rd.pfa)
-        llr = torch.where(positive, rd.llr_pos, rd.llr_neg) * seen
-        self._evidence.scatter_add_(1, flat, llr)
-        total = self._lookup(self._evidence, flat)
-        self._evidence.scatter_(1, flat, torch.zeros_like(llr))
-        self.belief.scatter_(1, flat, torch.where(seen, bel.apply_log_odds(p, total), p))
+        llr = torch.where(u < torch.where(mine, rd.pd, rd.pfa), rd.llr_pos, rd.llr_neg)
+        # include_self=False: each touched cell receives exactly this step's summed evidence.
+        self._evidence.scatter_reduce_(1, flat, llr, "sum", include_self=False)
+        p_new = bel.apply_log_odds(p, self._lookup(self._evidence, flat))
+        self.belief.scatter_(1, flat, p_new)
         self.searched.scatter_(1, flat, seen)
         self.searched[:, self.HW] = False
+        once = self._first_copies(flat) & seen
+        return ((bel.binary_entropy(p) - bel.binary_entropy(p_new)) * once).sum(1)
 
-    def _confirm(self, flat: torch.Tensor, seen: torch.Tensor) -> torch.Tensor:
-        """Certain sight within the confirm radius: p -> 1 on mines, 0 elsewhere; new confirmations."""
+    def _confirm(self, flat: torch.Tensor, seen: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Certain sight within the confirm radius: p -> 1 on mines, 0 elsewhere.
+
+        Returns the (B,) entropy removed (a certain cell has none left) and the (B,) count of
+        newly confirmed mines.
+        """
+        p = self._lookup(self.belief, flat)
         truth = self._lookup(self.target, flat)
-        self.belief.scatter_(1, flat, truth.float())  # unseen cells all point to the dummy slot
+        self.belief.scatter_(1, flat, truth.float())
         self.belief[:, self.HW] = 0
+        drop = (bel.binary_entropy(p) * (self._first_copies(flat) & seen)).sum(1)
         hit = ((self.mine_cell[:, :, None] == flat[:, None, :]) & seen[:, None, :]).any(-1)
         new = hit & ~self.mine_confirmed & ~self.mine_defused
         self.mine_confirmed |= new
-        return new.sum(1)
-
-    def _entropy_drop(self, flat: torch.Tensor, seen: torch.Tensor, p_before: torch.Tensor) -> torch.Tensor:
-        """(B,) entropy removed this step over the touched cells, each cell counted once."""
-        ones = seen.float()
-        self._count.scatter_add_(1, flat, ones)
-        count = self._lookup(self._count, flat).clamp_min(1)
-        self._count.scatter_(1, flat, torch.zeros_like(ones))
-        change = bel.binary_entropy(p_before) - bel.binary_entropy(self._lookup(self.belief, flat))
-        return (change * ones / count).sum(1)
+        return drop, new.sum(1)
 
     def _defuse(self, actions: torch.Tensor) -> torch.Tensor:
         working = self._defusable() & (actions == self.defuse_action)[:, :, None]

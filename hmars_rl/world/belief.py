@@ -61,37 +61,50 @@ def reading_log_odds(positive: Array, pd: float, pfa: float) -> Array:
     return xp.where(positive, xp.full_like(positive, pos, dtype=xp.float32), xp.full_like(positive, neg, dtype=xp.float32))
 
 
-def apply_log_odds(p: Array, log_odds: Array) -> Array:
+#: Finite (noisy) evidence saturates at this log-odds, about p = 1 - 1e-6: in float32 a few
+#: strong readings would otherwise round p to exactly 1 and the cell could never recover.
+NOISY_LOGIT_LIMIT = 13.8
+
+
+def apply_log_odds(p: Array, log_odds: Array, limit: float | None = NOISY_LOGIT_LIMIT) -> Array:
     """Belief after evidence of total log-likelihood ratio ``log_odds``: Bayes' rule in odds form.
 
     Independent readings of one cell add their log-likelihood ratios, so several readings
-    (from several agents, in any order) are one call. A reading the model calls impossible
-    (e.g. a negative reading when ``pd == 1`` of a cell with ``p == 1``) keeps ``p``.
+    (from several agents, in any order) are one call. Certain cells (p = 0 or 1) stay certain;
+    finite evidence moves an uncertain cell at most to ``logit = +-limit`` (None: no limit);
+    infinite evidence (a sensor with pd = 1 or pfa = 0) makes it certain. A reading the model
+    calls impossible (e.g. a negative reading when ``pd == 1`` of a cell with ``p == 1``) keeps ``p``.
     """
     xp = _xp(p)
+    # Odds form, p' = p L / (p L + 1 - p) with L = exp(log_odds): no log of p, which is slow
+    # at p = 0 (many cells are certain) and undefined there.
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        if xp is np:
-            logit = np.log(p) - np.log1p(-p)
-            out = 1.0 / (1.0 + np.exp(-(logit + log_odds)))
-        else:
-            out = xp.sigmoid(xp.logit(p) + log_odds)
-    return xp.where(out == out, out, p)  # NaN (inf - inf): impossible evidence
+        lr = xp.exp(log_odds)
+        num = p * lr
+        out = num / (num + (1 - p))
+        out = xp.where(xp.isinf(lr) & (p > 0), 1.0, out)  # inf / inf: certain presence
+        if limit is not None:
+            lo = 1.0 / (1.0 + math.exp(limit))
+            uncertain = (p > 0) & (p < 1) & ~xp.isinf(lr) & (lr > 0)
+            out = xp.where(uncertain, xp.clip(out, lo, 1.0 - lo), out)
+    return xp.where(out == out, out, p)  # NaN (0 / 0): impossible evidence keeps p
 
 
-def posterior(p: Array, positive: Array, pd: float, pfa: float) -> Array:
+def posterior(p: Array, positive: Array, pd: float, pfa: float, limit: float | None = NOISY_LOGIT_LIMIT) -> Array:
     """Bayes' rule for one reading per cell (the closed forms of the module docstring)."""
-    return apply_log_odds(p, reading_log_odds(positive, pd, pfa))
+    return apply_log_odds(p, reading_log_odds(positive, pd, pfa), limit)
+
 
 
 def binary_entropy(p: Array) -> Array:
     """Per-cell binary entropy in nats, with 0 log 0 = 0."""
-    if _xp(p) is np:
-        from scipy.special import entr
-
-        return entr(p) + entr(1 - p)
-    import torch
-
-    return torch.special.entr(p) + torch.special.entr(1 - p)
+    xp = _xp(p)
+    q = 1 - p
+    # Clamping inside the log makes 0 log 0 = 0 without a branch (and is faster than entr).
+    tiny = 1e-30
+    if xp is np:
+        return -(p * np.log(np.maximum(p, tiny)) + q * np.log(np.maximum(q, tiny)))
+    return -(p * xp.log(p.clamp_min(tiny)) + q * xp.log(q.clamp_min(tiny)))
 
 
 def expected_entropy_reduction(p: Array, pd: float, pfa: float) -> Array:
