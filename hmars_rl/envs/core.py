@@ -78,8 +78,11 @@ class _Readings:
         self.pfa = torch.tensor(pfa, dtype=torch.float32, device=dev)
         llr = [(bel.reading_log_odds(np.array(True), a, b), bel.reading_log_odds(np.array(False), a, b))
                for a, b in zip(pd, pfa)]
-        self.llr_pos = torch.tensor([float(x) for x, _ in llr], dtype=torch.float32, device=dev)
-        self.llr_neg = torch.tensor([float(y) for _, y in llr], dtype=torch.float32, device=dev)
+        # A perfect sensor (pd or pfa at 0 or 1) gives infinite evidence; the simulator caps it
+        # so that its update stays the lean finite-evidence kernel (bel.update_odds).
+        cap = 2 * bel.NOISY_LOGIT_LIMIT
+        self.llr_pos = torch.tensor([float(x) for x, _ in llr], dtype=torch.float32, device=dev).nan_to_num(0.0).clamp(-cap, cap)
+        self.llr_neg = torch.tensor([float(y) for _, y in llr], dtype=torch.float32, device=dev).nan_to_num(0.0).clamp(-cap, cap)
 
     def cells(self, core: "SearchCore", pos_flat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Flat cells (B, R) read this step (unseen ones point to the dummy slot) and the seen mask."""
@@ -371,7 +374,7 @@ class SearchCore:
         llr = torch.where(u < torch.where(mine, rd.pd, rd.pfa), rd.llr_pos, rd.llr_neg)
         # include_self=False: each touched cell receives exactly this step's summed evidence.
         self._evidence.scatter_reduce_(1, flat, llr, "sum", include_self=False)
-        p_new = bel.apply_log_odds(p, self._lookup(self._evidence, flat))
+        p_new = bel.update_odds(p, self._lookup(self._evidence, flat))
         self.belief.scatter_(1, flat, p_new)
         self.searched.scatter_(1, flat, seen)
         self.searched[:, self.HW] = False

@@ -64,7 +64,7 @@ def run_env_benchmark(*, batch_sizes: Sequence[int] = (1, 64, 256, 1024), steps:
         row = {"map": m, "batch_size": b, "agents": core.A, "steps": steps, "repeats": repeats}
         for observe in (False, True):
             # Fewer observed steps at large sizes: observing dominates and the median is stable.
-            n = steps if not observe else max(10, steps // 4)
+            n = steps if not observe else max(10, steps // 10)
             secs = [_time_steps(core, actions[:n], observe) for _ in range(repeats)]
             med = statistics.median(secs)
             key = "step+observe" if observe else "step"

@@ -66,6 +66,23 @@ def reading_log_odds(positive: Array, pd: float, pfa: float) -> Array:
 NOISY_LOGIT_LIMIT = 13.8
 
 
+def update_odds(p: Array, log_odds: Array, limit: float | None = NOISY_LOGIT_LIMIT) -> Array:
+    """Bayes' rule in odds form for *finite* evidence: ``p' = p L / (p L + 1 - p)``, ``L = e^log_odds``.
+
+    Certain cells (p = 0 or 1) stay certain; an uncertain cell moves at most to
+    ``logit = +-limit`` (None: no limit). The lean kernel of :func:`apply_log_odds`, which the
+    simulator calls directly because its evidence is finite by construction.
+    """
+    xp = _xp(p)
+    # e^80 still fits float32: clipping keeps huge-but-finite evidence out of inf / inf.
+    num = p * xp.exp(xp.clip(log_odds, -80.0, 80.0))
+    out = num / (num + (1 - p))
+    if limit is None:
+        return out
+    lo = 1.0 / (1.0 + math.exp(limit))
+    return xp.where((p > 0) & (p < 1), xp.clip(out, lo, 1.0 - lo), p)
+
+
 def apply_log_odds(p: Array, log_odds: Array, limit: float | None = NOISY_LOGIT_LIMIT) -> Array:
     """Belief after evidence of total log-likelihood ratio ``log_odds``: Bayes' rule in odds form.
 
@@ -74,20 +91,16 @@ def apply_log_odds(p: Array, log_odds: Array, limit: float | None = NOISY_LOGIT_
     finite evidence moves an uncertain cell at most to ``logit = +-limit`` (None: no limit);
     infinite evidence (a sensor with pd = 1 or pfa = 0) makes it certain. A reading the model
     calls impossible (e.g. a negative reading when ``pd == 1`` of a cell with ``p == 1``) keeps ``p``.
+    The odds form needs no log of p (slow at p = 0, where many cells are).
     """
     xp = _xp(p)
-    # Odds form, p' = p L / (p L + 1 - p) with L = exp(log_odds): no log of p, which is slow
-    # at p = 0 (many cells are certain) and undefined there.
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        lr = xp.exp(log_odds)
-        num = p * lr
-        out = num / (num + (1 - p))
-        out = xp.where(xp.isinf(lr) & (p > 0), 1.0, out)  # inf / inf: certain presence
-        if limit is not None:
-            lo = 1.0 / (1.0 + math.exp(limit))
-            uncertain = (p > 0) & (p < 1) & ~xp.isinf(lr) & (lr > 0)
-            out = xp.where(uncertain, xp.clip(out, lo, 1.0 - lo), out)
-    return xp.where(out == out, out, p)  # NaN (0 / 0): impossible evidence keeps p
+    finite = ~xp.isinf(log_odds) & (log_odds == log_odds)
+    safe = xp.where(finite, log_odds, 0.0)
+    out = update_odds(p, safe, limit)
+    # Infinite evidence: certain presence or absence, unless it contradicts a certain p.
+    certain = xp.where(log_odds > 0, 1.0, 0.0) * xp.ones_like(p)
+    contradicts = ((p == 0) & (log_odds > 0)) | ((p == 1) & (log_odds < 0)) | (log_odds != log_odds)
+    return xp.where(finite, out, xp.where(contradicts, p, certain))
 
 
 def posterior(p: Array, positive: Array, pd: float, pfa: float, limit: float | None = NOISY_LOGIT_LIMIT) -> Array:
@@ -97,14 +110,13 @@ def posterior(p: Array, positive: Array, pd: float, pfa: float, limit: float | N
 
 
 def binary_entropy(p: Array) -> Array:
-    """Per-cell binary entropy in nats, with 0 log 0 = 0."""
-    xp = _xp(p)
+    """Per-cell binary entropy in nats, with 0 log 0 = 0 (``xlogy`` is 0 at 0)."""
+    if _xp(p) is np:
+        from scipy.special import xlogy
+    else:
+        from torch.special import xlogy
     q = 1 - p
-    # Clamping inside the log makes 0 log 0 = 0 without a branch (and is faster than entr).
-    tiny = 1e-30
-    if xp is np:
-        return -(p * np.log(np.maximum(p, tiny)) + q * np.log(np.maximum(q, tiny)))
-    return -(p * xp.log(p.clamp_min(tiny)) + q * xp.log(q.clamp_min(tiny)))
+    return -(xlogy(p, p) + xlogy(q, q))
 
 
 def expected_entropy_reduction(p: Array, pd: float, pfa: float) -> Array:

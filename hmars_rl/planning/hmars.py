@@ -1,0 +1,545 @@
+"""H-MARS: the hierarchical planner of the paper's section 3.1, as a tabular solver.
+
+Each call plans every agent in turn (drones first, as MARS; claims as MARS, see
+:mod:`hmars_rl.planning.mars`), each through the three phases:
+
+1. **Local window** (``phase=1``): the free cells within ``window_radius`` *moves* of the agent
+   (breadth-first inside the ``(2r+1)^2`` box around it, so only cells reachable inside the
+   window count: a diamond on 4-connected maps, a square on 8-connected ones). The agent's own
+   reward (:func:`~hmars_rl.planning.rewards.group_reward`) is evaluated there; if its best
+   value reaches the group's ``local_threshold``, the cell MDP of MARS restricted to the
+   window is solved by value iteration and the agent heads for its target. ``window_radius``
+   defaults to the simulator's ``observation.window_radius`` (the local window of the
+   learned cell policy); radius 0 is the agent's own cell only.
+2. **Inter-regional** (``phase=2``): regions as states. The value of region ``k`` seen from
+   the agent's region ``c`` is ``S[k] - travel_penalty * travel[c, k]``, with ``travel`` the
+   level's region-to-region distance in cells and ``S[k]`` the group's reward mass of the
+   region on the working (claimed) belief: the expected number of targets, ``sum p``, for
+   humans (the paper's formula, as :meth:`Level.expected_targets`), and for drones the sum over
+   the region's cells of the expected entropy reduction of one reading of each cell (their
+   ``M_R`` objective: a region already searched holds little to learn even when its ``p`` is
+   high, e.g. a confirmed mine). The best region wins; if it is another region, the agent
+   paths to that region's nearest boundary cell (``target_region`` set). Only regions that are
+   not *exhausted* compete: a region is exhausted when ``S[k] <= exhausted_fraction *
+   median(S)`` over the candidates (``S[k] <= 0`` when the median is 0). An exhausted current
+   region therefore never keeps the agent (it would search nothing while travelling looks
+   expensive), and an exhausted region is never a destination (no hopping between empty
+   regions). With more levels the phase recurses: the top level first; if the agent stays,
+   the children of its top region at the next level compete (with that level's ``travel``),
+   and so on down to the finest regions.
+3. **Intra-regional** (``phase=3``): MARS's cell MDP (same states, actions and reward)
+   restricted to the cells of the agent's finest region, solved by value iteration.
+
+Defusing comes first, as in MARS (``phase=1``, ``values["defuse"] = 1``). Claims: a target
+cell's reward footprint is claimed in the working belief of the agent's group (and the region
+sums follow); a phase-2 destination region is claimed at its level (its ``S`` scaled by
+``claim_discount``, the team's mine kept). With nothing left to find (every ``S`` zero, e.g. an
+all-zero belief) and no local reward, the agent stays (``phase=3``, ``values["no_reward"] =
+1``).
+
+**Paths between regions** are searched only over the cells of the regions on the region-level
+route: the shortest path from the current to the destination region on the region adjacency
+graph (edges weighted by medoid distance, as ``travel``), cached per source region. A
+breadth-first search over those cells from the agent finds the nearest cell of the
+destination (a boundary cell of it) in moves, i.e. in steps of time. The regions are
+connected and consecutive route regions adjacent, so the search always succeeds on a
+connected map; should it fail (an inconsistent hierarchy) a search over the whole map is
+tried, and a region still unreachable is skipped for the next best one (if none is left, the
+agent stays in its region: phase 3). The found path is the shortest *within the route*, not
+always the shortest on the map.
+
+**Cost**: the region sums ``S`` are kept incrementally per world: each call compares the belief
+with the copy of the last call (one O(H W) pass), recomputes the per-cell densities of the
+changed cells only and adds the differences to the sums of every level. Everything else an
+agent does touches its window, one region, or the cells of one route, never all N cells.
+Fast flyers choose their move as in MARS (:func:`~hmars_rl.planning.mars.choose_action`).
+"""
+
+from __future__ import annotations
+
+import weakref
+from typing import Any, Mapping, Optional, Union
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import breadth_first_order, dijkstra
+
+from hmars_rl.envs.config import EnvConfig, GroupConfig
+from hmars_rl.envs.view import PlannerView
+from hmars_rl.errors import ConfigError
+from hmars_rl.planning.base import Alternative, Decision, Planner, register
+from hmars_rl.planning.mars import (
+    Claims,
+    WorldTables,
+    _number,
+    cell_density,
+    check_common_params,
+    choose_action,
+    defuse_decision,
+    defuse_target,
+    distinct_alternatives,
+    entry_cell,
+    group_config,
+    join_path,
+    later_in_group,
+    path_cost,
+    prepare_claims,
+    reward_radius,
+    stay_decision,
+    world_tables,
+)
+from hmars_rl.planning.rewards import group_reward
+from hmars_rl.planning.valueiter import bfs_steps, greedy_path, sub_table, value_iteration
+from hmars_rl.world import World
+
+GROUPS = ("drones", "humans")
+
+#: Defaults of the per-group parameters (reward units: nats for drones, targets for humans).
+DEFAULT_LOCAL_THRESHOLD = {"drones": 0.5, "humans": 0.5}
+DEFAULT_TRAVEL_PENALTY = {"drones": 0.002, "humans": 0.001}
+
+PerGroup = Union[float, Mapping[str, float]]
+
+
+def _per_group(name: str, value: Optional[PerGroup], default: Mapping[str, float]) -> dict[str, float]:
+    """A per-group parameter: one number for both groups, or a mapping drones/humans -> number."""
+    if value is None:
+        return dict(default)
+    if _number(value):
+        out = {g: float(value) for g in GROUPS}
+    elif isinstance(value, Mapping):
+        unknown = set(value) - set(GROUPS)
+        if unknown:
+            raise ConfigError(f"planner.{name}: unknown group(s) {sorted(unknown)} (known: drones, humans)")
+        out = dict(default)
+        for g, v in value.items():
+            if not _number(v):
+                raise ConfigError(f"planner.{name}.{g}: must be a number, got {v!r}")
+            out[g] = float(v)
+    else:
+        raise ConfigError(f"planner.{name}: must be a number or a mapping drones/humans -> number, got {value!r}")
+    for g, v in out.items():
+        if not (v >= 0 and np.isfinite(v)):
+            raise ConfigError(f"planner.{name}.{g}: must be a finite number >= 0, got {v!r}")
+    return out
+
+
+# --------------------------------------------------------------------------- per-world tables
+
+
+class HierarchyTables:
+    """Per-world region arrays built once: cells by region, children, route graphs.
+
+    :ivar cells_order: per level, (N,) free indices sorted by region (stable).
+    :ivar cells_indptr: per level, (K+1,) offsets of each region's cells in ``cells_order``.
+    :ivar children: per level l >= 1, ``(order, indptr)``: the level-l regions of each level-(l-1)
+        region; ``None`` at the top.
+    """
+
+    def __init__(self, world: World):
+        levels = world.hierarchy.levels
+        cells = world.grid.cells.astype(np.float64)
+        self.levels = levels
+        self.cells_order, self.cells_indptr, self.children, self._graphs = [], [], [], []
+        self._pred: list[dict[int, np.ndarray]] = []
+        for l, lv in enumerate(levels):
+            order = np.argsort(lv.region_of_cell, kind="stable").astype(np.int64)
+            indptr = np.concatenate([[0], np.cumsum(np.bincount(lv.region_of_cell, minlength=lv.n_regions))]).astype(np.int64)
+            self.cells_order.append(order)
+            self.cells_indptr.append(indptr)
+            if l == 0 or lv.parent is None:
+                self.children.append(None)
+            else:
+                par = np.asarray(lv.parent, dtype=np.int64)
+                corder = np.argsort(par, kind="stable").astype(np.int64)
+                cptr = np.concatenate([[0], np.cumsum(np.bincount(par, minlength=levels[l - 1].n_regions))]).astype(np.int64)
+                self.children.append((corder, cptr))
+            adj = sp.coo_matrix(lv.adjacency)
+            med = cells[np.asarray(lv.medoid, dtype=np.int64)]
+            wgt = np.sqrt(((med[adj.row] - med[adj.col]) ** 2).sum(1))
+            wgt = np.maximum(wgt, 1e-6)  # csgraph treats explicit zeros as missing edges
+            self._graphs.append(sp.csr_matrix((wgt, (adj.row, adj.col)), shape=(lv.n_regions, lv.n_regions)))
+            self._pred.append({})
+
+    def region_cells(self, l: int, k: int) -> np.ndarray:
+        return self.cells_order[l][self.cells_indptr[l][k] : self.cells_indptr[l][k + 1]]
+
+    def candidates(self, l: int, parent: Optional[int]) -> np.ndarray:
+        """The regions of level ``l`` that compete: all at the top, else the children of ``parent``."""
+        if self.children[l] is None or parent is None:
+            return np.arange(self.levels[l].n_regions, dtype=np.int64)
+        order, ptr = self.children[l]
+        return order[ptr[parent] : ptr[parent + 1]]
+
+    def route(self, l: int, src: int, dst: int) -> Optional[list[int]]:
+        """Regions of level ``l`` on the shortest region-graph route src -> dst (both included)."""
+        pred = self._pred[l].get(src)
+        if pred is None:
+            _, pred = dijkstra(self._graphs[l], directed=True, indices=src, return_predecessors=True)
+            self._pred[l][src] = pred
+        chain = [dst]
+        while chain[-1] != src:
+            p = int(pred[chain[-1]])
+            if p < 0:
+                return None
+            chain.append(p)
+        return chain[::-1]
+
+
+_HTABLES: "weakref.WeakKeyDictionary[World, HierarchyTables]" = weakref.WeakKeyDictionary()
+
+
+def hierarchy_tables(world: World) -> HierarchyTables:
+    t = _HTABLES.get(world)
+    if t is None:
+        t = _HTABLES[world] = HierarchyTables(world)
+    return t
+
+
+def _density(group: str, p: np.ndarray, cfg: GroupConfig) -> np.ndarray:
+    # Clamped: near the belief's log-odds limit the entropy formula can dip a hair below 0.
+    return np.maximum(cell_density(group, p, cfg), 0.0)
+
+
+class RegionSums:
+    """Per-group reward mass of every region on every level, kept up to date incrementally.
+
+    :meth:`update` diffs the belief against the copy kept from the last call and only
+    recomputes the changed cells (a full pass when more than an eighth of the cells changed).
+    """
+
+    def __init__(self, world: World, env_config: EnvConfig, groups: tuple[str, ...]):
+        self.world = world
+        self.cfg = {g: group_config(env_config, g) for g in groups}
+        self.groups = groups
+        self.flat = world_tables(world).flat
+        self.cell_index = world.grid.cell_index.reshape(-1)
+        self.regions = [np.asarray(lv.region_of_cell, dtype=np.int64) for lv in world.hierarchy.levels]
+        self.n_regions = [lv.n_regions for lv in world.hierarchy.levels]
+        self.saved: Optional[np.ndarray] = None
+        self.dens: dict[str, np.ndarray] = {}
+        self.sums: dict[str, list[np.ndarray]] = {}
+
+    def _full(self, belief: np.ndarray) -> None:
+        self.saved = np.array(belief, dtype=belief.dtype, copy=True)
+        p = belief.reshape(-1)[self.flat]
+        for g in self.groups:
+            self.dens[g] = _density(g, p, self.cfg[g])
+            self.sums[g] = [np.bincount(reg, weights=self.dens[g], minlength=k) for reg, k in zip(self.regions, self.n_regions)]
+
+    def update(self, belief: np.ndarray) -> None:
+        if self.saved is None or self.saved.shape != belief.shape or self.saved.dtype != belief.dtype:
+            self._full(belief)
+            return
+        now, then = belief.reshape(-1), self.saved.reshape(-1)
+        changed = np.flatnonzero(now != then)
+        if changed.size == 0:
+            return
+        if changed.size > self.flat.size // 8:
+            self._full(belief)
+            return
+        fresh = now[changed]
+        then[changed] = fresh
+        idx = self.cell_index[changed]
+        keep = idx >= 0
+        idx, fresh = idx[keep], fresh[keep]
+        for g in self.groups:
+            new = _density(g, fresh, self.cfg[g])
+            delta = new - self.dens[g][idx]
+            self.dens[g][idx] = new
+            for sums, reg in zip(self.sums[g], self.regions):
+                np.add.at(sums, reg[idx], delta)
+
+
+# ------------------------------------------------------------------------------------ H-MARS
+
+
+@register("hmars")
+class HMARS(Planner):
+    """Hierarchical MARS: local window, then regions (recursively over the levels), then cells.
+
+    :param window_radius: phase-1 window, in moves (default: ``observation.window_radius``).
+    :param local_threshold: phase-1 threshold on the best reward in the window, in the group's
+        reward units; a number or ``{"drones": x, "humans": y}`` (default 0.5 nats / 0.5 targets).
+    :param travel_penalty: phase-2 penalty per cell of region travel distance, in the group's
+        reward units; a number or per group (default 0.002 / 0.001).
+    :param exhausted_fraction: a region with ``S <= exhausted_fraction * median(S)`` is exhausted
+        (default 0.1).
+    :param gamma, tol, max_iter: value iteration of phases 1 and 3 (as MARS).
+    :param claim_discount: as MARS (default 0).
+    :param n_alternatives: alternatives kept per decision (default 3).
+    """
+
+    def __init__(self, env_config: EnvConfig, *, window_radius: Optional[int] = None,
+                 local_threshold: Optional[PerGroup] = None, travel_penalty: Optional[PerGroup] = None,
+                 exhausted_fraction: float = 0.1, gamma: float = 0.95, tol: float = 1e-6, max_iter: int = 1000,
+                 claim_discount: float = 0.0, n_alternatives: int = 3, **params: Any):
+        if params:
+            raise ConfigError(
+                f"planner.hmars: unknown parameter(s) {sorted(params)} (known: window_radius, local_threshold, "
+                "travel_penalty, exhausted_fraction, gamma, tol, max_iter, claim_discount, n_alternatives)"
+            )
+        check_common_params(gamma, tol, max_iter, claim_discount, n_alternatives)
+        if window_radius is None:
+            window_radius = env_config.observation.window_radius
+        if isinstance(window_radius, bool) or not isinstance(window_radius, (int, np.integer)) or window_radius < 0:
+            raise ConfigError(f"planner.window_radius: must be an integer >= 0, got {window_radius!r}")
+        if not (_number(exhausted_fraction) and 0.0 <= exhausted_fraction < 1.0):
+            raise ConfigError(f"planner.exhausted_fraction: must lie in [0, 1), got {exhausted_fraction!r}")
+        self.window_radius = int(window_radius)
+        self.local_threshold = _per_group("local_threshold", local_threshold, DEFAULT_LOCAL_THRESHOLD)
+        self.travel_penalty = _per_group("travel_penalty", travel_penalty, DEFAULT_TRAVEL_PENALTY)
+        self.exhausted_fraction = float(exhausted_fraction)
+        self.gamma, self.tol, self.max_iter = float(gamma), float(tol), int(max_iter)
+        self.claim_discount, self.n_alternatives = float(claim_discount), int(n_alternatives)
+        super().__init__(env_config, window_radius=self.window_radius, local_threshold=self.local_threshold,
+                         travel_penalty=self.travel_penalty, exhausted_fraction=self.exhausted_fraction,
+                         gamma=self.gamma, tol=self.tol, max_iter=self.max_iter,
+                         claim_discount=self.claim_discount, n_alternatives=self.n_alternatives)
+        self._sums: "weakref.WeakKeyDictionary[World, RegionSums]" = weakref.WeakKeyDictionary()
+
+    # ------------------------------------------------------------------ the call
+
+    def plan(self, view: PlannerView) -> dict[str, Decision]:
+        world, cfg = view.world, self.env_config
+        groups = tuple(g for g in GROUPS if g in view.agent_groups)
+        stats = self._sums.get(world)
+        if stats is None or stats.groups != groups:
+            stats = self._sums[world] = RegionSums(world, cfg, groups)
+        stats.update(view.belief)
+        ctx = _Call(self, view, world_tables(world), hierarchy_tables(world), stats)
+        more = later_in_group(view)
+        out: dict[str, Decision] = {}
+        for a, name in enumerate(view.agent_names):
+            decision = ctx.plan_agent(a, name)
+            out[name] = decision
+            if more[a]:
+                ctx.claim(decision)
+        return out
+
+
+class _Call:
+    """The state of one :meth:`HMARS.plan` call: working beliefs and working region sums."""
+
+    def __init__(self, planner: HMARS, view: PlannerView, tables: WorldTables, ht: HierarchyTables, stats: RegionSums):
+        self.p, self.view, self.tables, self.ht = planner, view, tables, ht
+        self.cfg = planner.env_config
+        self.grid = view.world.grid
+        self.levels = view.world.hierarchy.levels
+        self.cell_index = self.grid.cell_index.reshape(-1)
+        self.regions = stats.regions
+        self.sums = {g: [s.copy() for s in stats.sums[g]] for g in stats.groups}
+        self.claims, self.team, changes = prepare_claims(view, self.cfg, planner.claim_discount)
+        for g, flat, old, new in changes:
+            self._apply(g, flat, old, new)
+
+    # ------------------------------------------------------------------ claims
+
+    def _apply(self, group: str, flat: np.ndarray, old: np.ndarray, new: np.ndarray) -> None:
+        if group not in self.sums or flat.size == 0:
+            return
+        gcfg = group_config(self.cfg, group)
+        idx = self.cell_index[flat]
+        keep = idx >= 0
+        delta = _density(group, new[keep], gcfg) - _density(group, old[keep], gcfg)
+        for sums, reg in zip(self.sums[group], self.regions):
+            np.add.at(sums, reg[idx[keep]], delta)
+
+    def claim(self, d: Decision) -> None:
+        """Claim what decision ``d`` goes for, for the agents of its group planned after it."""
+        if d.values.get("no_reward") or d.target_cell is None:
+            return
+        g = d.group
+        if d.phase == 2:
+            l, k = int(d.values["level"]), int(d.values["region"])
+            sums = self.sums[g][l]
+            keep = 0.0
+            prot = self.claims.protected_flat
+            if g == "humans" and prot.size:
+                idx = self.cell_index[prot]
+                idx = idx[idx >= 0]
+                inside = idx[self.regions[l][idx] == k]
+                p = self.claims.belief(g).reshape(-1)[self.tables.flat[inside]]
+                keep = float(_density(g, p, group_config(self.cfg, g)).sum())
+            sums[k] = keep + self.p.claim_discount * max(sums[k] - keep, 0.0)
+            return
+        gcfg = group_config(self.cfg, g)
+        flat = self.claims.footprint_flat(d.target_cell, reward_radius(g, gcfg))
+        self._apply(g, *self.claims.claim(g, flat))
+
+    # ------------------------------------------------------------------ one agent
+
+    def plan_agent(self, a: int, name: str) -> Decision:
+        view, group = self.view, self.view.agent_groups[a]
+        gcfg = group_config(self.cfg, group)
+        pos = view.positions[a]
+        mine = defuse_target(view, a, self.cfg, self.team)
+        if mine is not None:
+            region = int(self.regions[-1][self.grid.cell_index[mine]]) if self.grid.free[mine] else None
+            return defuse_decision(name, group, pos, mine, self.cfg, 1, region)
+        start, prefix = entry_cell(view.world, pos, gcfg.fly_over_obstacles)
+        belief = self.claims.belief(group)
+        decision, best_local = self._phase1(a, name, group, gcfg, pos, start, prefix, belief)
+        if decision is not None:
+            return decision
+        if not self.sums[group][0].sum() > 0:
+            return stay_decision(name, group, pos, 3, int(self.regions[-1][start]), no_reward=1.0,
+                                 best_local_reward=best_local)
+        return self._phase2(a, name, group, gcfg, pos, start, prefix, belief, best_local)
+
+    def _solve(self, ids: np.ndarray, start_local: int, group: str, gcfg: GroupConfig, belief: np.ndarray):
+        """MARS's cell MDP on the sub-graph of cells ``ids``: rewards, values, greedy path (local ids)."""
+        cells = self.grid.cells
+        local = sub_table(self.tables.table, ids, self.tables.scratch)
+        r = group_reward(group, belief, cells[ids, 0], cells[ids, 1], gcfg)
+        v, sweeps = value_iteration(local, r, self.p.gamma, self.p.tol, self.p.max_iter)
+        states = greedy_path(v, start_local, local)
+        return local, r, v, sweeps, states
+
+    def _cell_decision(self, name: str, group: str, gcfg: GroupConfig, pos: np.ndarray, prefix: np.ndarray,
+                       phase: int, ids: np.ndarray, start_local: int, local: np.ndarray, r: np.ndarray,
+                       v: np.ndarray, sweeps: int, states: np.ndarray, values: dict[str, float],
+                       steps: Optional[np.ndarray] = None) -> Decision:
+        cells = self.grid.cells
+        goal = int(ids[states[-1]])
+        path = join_path(prefix, cells[ids[states]])
+        target = (int(cells[goal, 0]), int(cells[goal, 1]))
+        action, flight = choose_action(self.grid, pos, path, gcfg)
+        values = dict(values)
+        values.update(reward=float(r[states[-1]]), value=float(v[start_local]), target_value=float(v[states[-1]]),
+                      distance=path_cost(path), iterations=float(sweeps), gamma=self.p.gamma, cells=float(ids.size))
+        if flight:
+            values["flight"] = 1.0
+        alts: tuple[Alternative, ...] = ()
+        if self.p.n_alternatives:
+            sinks = np.flatnonzero((v >= v[local].max(1) - 1e-12 * np.abs(v)) & (r > 0))
+            if steps is None:
+                steps = bfs_steps(local, start_local)
+            d = steps[sinks].astype(np.float64)
+            score = np.where(d >= 0, self.p.gamma ** np.maximum(d, 0) * v[sinks], 0.0)
+            alts = distinct_alternatives(score, cells[ids[sinks]], target, reward_radius(group, gcfg),
+                                         self.p.n_alternatives, {"reward": r[sinks], "distance": d},
+                                         regions=self.regions[-1][ids[sinks]])
+        return Decision(agent=name, group=group, action=action, phase=phase, target_cell=target,
+                        target_region=int(self.regions[-1][goal]), path=path, value=float(v[start_local]),
+                        values=values, alternatives=alts)
+
+    def _phase1(self, a, name, group, gcfg, pos, start, prefix, belief) -> tuple[Optional[Decision], float]:
+        rad = self.p.window_radius
+        h, w = self.grid.shape
+        r0, c0 = (int(x) for x in self.grid.cells[start])
+        box = self.grid.cell_index[max(0, r0 - rad) : r0 + rad + 1, max(0, c0 - rad) : c0 + rad + 1].ravel()
+        box = box[box >= 0]
+        s_box = int(np.flatnonzero(box == start)[0])
+        steps = bfs_steps(sub_table(self.tables.table, box, self.tables.scratch), s_box, max_steps=rad)
+        keep = steps >= 0
+        ids, steps = box[keep], steps[keep]
+        s_loc = int(np.flatnonzero(ids == start)[0])
+        cells = self.grid.cells
+        r = group_reward(group, belief, cells[ids, 0], cells[ids, 1], gcfg)
+        best = float(r.max())
+        thr = self.p.local_threshold[group]
+        if not (best >= thr and best > 0):
+            return None, best
+        local, r, v, sweeps, states = self._solve(ids, s_loc, group, gcfg, belief)
+        return self._cell_decision(name, group, gcfg, pos, prefix, 1, ids, s_loc, local, r, v, sweeps, states,
+                                   {"best_local_reward": best, "threshold": thr, "window_radius": float(rad)},
+                                   steps=steps), best
+
+    def _phase2(self, a, name, group, gcfg, pos, start, prefix, belief, best_local) -> Decision:
+        lam = self.p.travel_penalty[group]
+        parent: Optional[int] = None
+        info = {"best_local_reward": best_local, "threshold": self.p.local_threshold[group]}
+        for l, lv in enumerate(self.levels):
+            cur = int(self.regions[l][start])
+            cand = self.ht.candidates(l, parent)
+            parent = cur
+            if cand.size <= 1:
+                continue
+            s = self.sums[group][l][cand]
+            med = float(np.median(s))
+            ok = s > (self.p.exhausted_fraction * med if med > 0 else 0.0)
+            if not ok.any():
+                continue
+            travel = np.asarray(lv.travel[cur, cand], dtype=np.float64)
+            val = s - lam * travel
+            at = np.flatnonzero(cand == cur)
+            cur_i = int(at[0]) if at.size else -1
+            order = np.flatnonzero(ok)[np.argsort(-val[ok], kind="stable")]
+            for rank, i in enumerate(order):
+                k = int(cand[i])
+                if k == cur:
+                    break  # staying in the current region beats every remaining option
+                found = self._route_path(l, cur, k, start)
+                if found is None:
+                    continue
+                ids = found
+                path = join_path(prefix, self.grid.cells[ids])
+                goal = int(ids[-1])
+                action, flight = choose_action(self.grid, pos, path, gcfg)
+                values = dict(info)
+                values.update(level=float(l), region=float(k), region_value=float(s[i]), travel=float(travel[i]),
+                              penalty=float(lam * travel[i]), value=float(val[i]),
+                              current_region=float(cur), current_region_value=float(s[cur_i]) if cur_i >= 0 else 0.0,
+                              current_exhausted=float(cur_i >= 0 and not ok[cur_i]), distance=path_cost(path))
+                if flight:
+                    values["flight"] = 1.0
+                alts = []
+                for j in order[rank + 1 : rank + 1 + self.p.n_alternatives]:
+                    alts.append(Alternative(value=float(val[j]), target_region=int(cand[j]),
+                                            details={"level": float(l), "region_value": float(s[j]),
+                                                     "travel": float(travel[j]), "stay": float(cand[j] == cur)}))
+                return Decision(agent=name, group=group, action=action, phase=2,
+                                target_cell=(int(self.grid.cells[goal, 0]), int(self.grid.cells[goal, 1])),
+                                target_region=int(self.regions[-1][goal]), path=path, value=float(val[i]),
+                                values=values, alternatives=tuple(alts))
+        return self._phase3(name, group, gcfg, pos, start, prefix, belief, info)
+
+    def _phase3(self, name, group, gcfg, pos, start, prefix, belief, info) -> Decision:
+        cur = int(self.regions[-1][start])
+        ids = self.ht.region_cells(len(self.levels) - 1, cur)
+        s_loc = int(np.flatnonzero(ids == start)[0])
+        local, r, v, sweeps, states = self._solve(ids, s_loc, group, gcfg, belief)
+        if not r.max() > 0:
+            return stay_decision(name, group, pos, 3, cur, no_reward=1.0, **info)
+        values = dict(info)
+        values["region_value"] = float(self.sums[group][-1][cur])
+        return self._cell_decision(name, group, gcfg, pos, prefix, 3, ids, s_loc, local, r, v, sweeps, states, values)
+
+    # ------------------------------------------------------------------ paths between regions
+
+    def _route_path(self, l: int, cur: int, dst: int, start: int) -> Optional[np.ndarray]:
+        """Free indices of a path from ``start`` to the nearest cell of level-``l`` region ``dst``.
+
+        Searched over the cells of the regions on the region-level route; the whole map if that
+        fails; ``None`` if ``dst`` is unreachable.
+        """
+        route = self.ht.route(l, cur, dst)
+        if route is not None:
+            ids = np.concatenate([self.ht.region_cells(l, k) for k in route])
+            found = self._bfs_to_region(ids, int(np.flatnonzero(ids == start)[0]), l, dst)
+            if found is not None:
+                return found
+        return self._bfs_to_region(None, start, l, dst)
+
+    def _bfs_to_region(self, ids: Optional[np.ndarray], s: int, l: int, dst: int) -> Optional[np.ndarray]:
+        if ids is None:  # the whole map
+            graph = self.grid.graph
+            in_dst = self.regions[l] == dst
+        else:
+            local = sub_table(self.tables.table, ids, self.tables.scratch)
+            nb = local[:, 1:]
+            valid = nb != np.arange(ids.size, dtype=np.int64)[:, None]
+            indptr = np.concatenate([[0], np.cumsum(valid.sum(1))])
+            indices = nb[valid]
+            graph = sp.csr_matrix((np.ones(indices.size, dtype=np.int8), indices, indptr), shape=(ids.size, ids.size))
+            in_dst = self.regions[l][ids] == dst
+        order, pred = breadth_first_order(graph, s, directed=True, return_predecessors=True)
+        hit = order[in_dst[order]]
+        if hit.size == 0:
+            return None
+        chain = [int(hit[0])]
+        while chain[-1] != s:
+            chain.append(int(pred[chain[-1]]))
+        chain = np.array(chain[::-1], dtype=np.int64)
+        return chain if ids is None else ids[chain]
