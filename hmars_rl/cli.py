@@ -104,10 +104,56 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+# ------------------------------------------------------------------------------- run
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from hmars_rl.envs.factory import make_core
+    from hmars_rl.envs.humans import FollowerHuman
+    from hmars_rl.evaluation.episode import run_episode
+    from hmars_rl.planning import make_planner
+    import hmars_rl.planning.registry  # noqa: F401  (registers every planner)
+
+    cfg = _env_config_for_map(args)
+    if args.seed is not None:
+        cfg.env.seed = args.seed
+    core = make_core(cfg.env, 1)
+    planner = make_planner(args.planner, cfg.env)
+    humans = {i: FollowerHuman(args.compliance, seed=cfg.env.seed + i)
+              for i, g in enumerate(core.agent_group) if g == "humans"}
+    frames = []
+    every = max(1, args.frame_every)
+
+    def draw(view, decisions):
+        if args.render and int(view.t[0]) % every == 0:
+            from hmars_rl.guidance.frames import frame
+
+            n_conf = int(view.mine_confirmed.sum())
+            n_def = int(view.mine_defused.sum())
+            frames.append(frame(view, decisions, caption=f"{args.planner}  t={int(view.t[0])}  "
+                                                         f"confirmed {n_conf}  defused {n_def}"))
+
+    log = run_episode(core, planner, humans=humans, seed=cfg.env.seed, max_steps=args.steps, on_step=draw)
+    summary = {"planner": args.planner, "map": core.worlds[0].grid.name, "seed": cfg.env.seed,
+               "compliance": args.compliance, **log.summary()}
+    for k, v in summary.items():
+        print(f"{k:<18} {v}")
+    if args.render:
+        from hmars_rl.guidance.frames import save_gif
+
+        print(f"episode drawn to {save_gif(frames, args.render)} ({len(frames)} frames)")
+    write_json(args.json, summary)
+    return 0
+
+
 # ------------------------------------------------------------------------------- bench
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    if args.threads is not None:
+        import torch
+
+        torch.set_num_threads(args.threads)
     if args.what == "env":
         from hmars_rl.evaluation.bench_env import run_env_benchmark
 
@@ -149,6 +195,17 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p)
     p.set_defaults(func=cmd_demo)
 
+    p = sub.add_parser("run", help="play one episode with a planner in the MARS interaction loop")
+    p.add_argument("--planner", default="hmars", help="hmars, mars, lhmoa, greedy, lawnmower, random, oracle")
+    p.add_argument("--map", default=None, help="a named/file map instead of the config's procedural one")
+    p.add_argument("--seed", type=int, default=None, help="episode seed (default: env.seed of the config)")
+    p.add_argument("--steps", type=int, default=None, help="step budget (default: env.max_steps)")
+    p.add_argument("--compliance", type=float, default=0.9, help="probability a simulated human follows its guidance")
+    p.add_argument("--render", default=None, metavar="PATH", help="draw the episode as a GIF")
+    p.add_argument("--frame-every", type=int, default=2, help="draw every k-th step")
+    _common(p)
+    p.set_defaults(func=cmd_run)
+
     p = sub.add_parser("bench", help="benchmarks (results with --json)")
     p.add_argument("what", choices=["env"], help="env: simulator throughput")
     p.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 64, 256, 1024])
@@ -156,6 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="procedural64 (a 64x64 city map) and/or named maps")
     p.add_argument("--steps", type=int, default=200, help="timed steps per repeat")
     p.add_argument("--repeats", type=int, default=5, help="repeats (the median is reported)")
+    p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's choice)")
     p.add_argument("--quiet", action="store_true")
     _common(p)
     p.set_defaults(func=cmd_bench)

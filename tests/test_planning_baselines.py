@@ -138,6 +138,21 @@ def test_greedy_targets_best_reward_per_distance(small_world):
         assert len(dec[name].alternatives) == 3 and all(x.value <= dec[name].value for x in dec[name].alternatives)
 
 
+def test_all_cell_rewards_equal_rewards_py(small_world):
+    from hmars_rl.planning.baselines import PlanContext
+
+    cfg = config()
+    core = make_core(cfg, worlds=[small_world])
+    core.reset(seed=2)
+    for _ in range(3):
+        core.step(torch.zeros(1, core.A, dtype=torch.long))
+    ctx = PlanContext(planner_view(core), cfg)
+    cells = small_world.grid.cells
+    for g, gcfg in (("drones", cfg.drones), ("humans", cfg.humans)):
+        ref = group_reward(g, ctx.belief, cells[:, 0], cells[:, 1], gcfg)
+        np.testing.assert_allclose(ctx.free_rewards(g), np.maximum(ref, 0), rtol=1e-12, atol=1e-15)
+
+
 def test_greedy_claims_spread_a_group(small_world):
     cfg = config()
     core = make_core(cfg, worlds=[small_world])

@@ -138,24 +138,34 @@ def test_pruning_cuts_work_but_not_the_front():
 
 
 def test_dominance_rule():
-    reward = [0.0, 0.5, 0.7, 0.0, 0.2]  # cells 0..4; 0 is the start
-    a = _Label(0.5, 2.0, 2, 3, frozenset({0, 1, 3}), None, 0)  # collected cell 1
-    b = _Label(0.2, 2.0, 2, 3, frozenset({0, 4, 3}), None, 0)  # collected cell 4, which a lacks
-    # Plain (reward, cost) comparison says a dominates b, but b may still collect cell 1 and
-    # then beat a's every continuation that goes there: not pruned.
-    assert not dominates(a, b, reward)
-    c = _Label(0.5, 3.0, 3, 3, frozenset({0, 1, 3}), None, 0)  # same cells as a, more steps and cost
-    assert dominates(a, c, reward) and not dominates(c, a, reward)
-    d = _Label(0.5, 2.0, 2, 3, frozenset({0, 1, 3}), None, 0)
-    assert dominates(a, d, reward) and dominates(d, a, reward)  # equal: either may go
-    e = _Label(0.5, 1.0, 3, 3, frozenset({0, 1, 3}), None, 0)  # cheaper but used more steps
-    assert not dominates(a, e, reward) and not dominates(e, a, reward)
-    f = _Label(0.5, 2.0, 2, 3, frozenset({0, 1, 3, 4}), None, 0)  # ... but f visited 4 for free?
-    f.R = 0.7
-    assert dominates(f, b, reward)  # f holds all b holds (cell 4) and more, at equal cost
-    g = _Label(0.5, 2.0, 2, 3, frozenset({0, 1, 3, 2}), None, 0)  # extra cell 2 (reward 0.7) vs a
-    g.R = 1.2
-    assert not dominates(a, g, reward)
+    # Labels at one cell; ``got`` = the positive-reward cells collected (x = 1: 0.5, y = 4: 0.2).
+    a = _Label(0.5, 2.0, 2, 3, frozenset({1}), None, 0)
+    b = _Label(0.2, 2.0, 2, 3, frozenset({4}), None, 0)
+    # A plain (reward, cost) comparison says a dominates b, but a continuation through cell 1
+    # gives b 0.7 and a 0.5: not pruned.
+    assert not dominates(a, b) and not dominates(b, a)
+    c = _Label(0.5, 3.0, 3, 3, frozenset({1}), None, 0)  # the same cells, more steps and cost
+    assert dominates(a, c) and not dominates(c, a)
+    d = _Label(0.5, 2.0, 2, 3, frozenset({1}), None, 0)
+    assert dominates(a, d) and dominates(d, a)  # equal: either may go
+    e = _Label(0.5, 1.0, 3, 3, frozenset({1}), None, 0)  # cheaper, but fewer steps left
+    assert not dominates(a, e) and not dominates(e, a)
+    f = _Label(0.7, 2.0, 2, 3, frozenset({1, 4}), None, 0)  # holds all that a and b hold
+    assert dominates(f, a) and dominates(f, b) and not dominates(a, f)
+
+
+def test_naive_dominance_would_lose_front_members():
+    """Corridor, start at column 1. After two steps, W-E and E-W both stand on the start with
+    reward 0.5 and cost 2: equal under a plain (reward, cost) comparison, so a naive search keeps
+    one. Only W-E (holding the left 0.5) extends to E, E for 1.4 at cost 4; E-W holds the right
+    0.5 and gets 0.9. The exact rule keeps both (neither collected set contains the other)."""
+    grid = GridMap(np.ones((1, 6), dtype=bool), name="corridor")
+    reward = np.array([[0.5, 0.0, 0.5, 0.4, 0.0, 0.1]])
+    mover = Mover(grid, GroupConfig(speed=1), 4)
+    expected = pareto(brute_force_values(grid, reward, (0, 1), 4, speed=1, flies=False, connectivity=4))
+    assert (1.4, 4.0) in [(round(r, 9), c) for r, c in expected]
+    got = [(p.reward, p.cost) for p in pareto_front(reward, mover, (0, 1), 4).front]
+    np.testing.assert_allclose(got, expected, atol=1e-12)
 
 
 def test_heuristic_is_admissible():

@@ -306,8 +306,10 @@ def test_fast_flyer_moves_never_oscillate(connectivity):
     pos = np.array([0, 0])
     target = np.array([25, 18])
     seen = set()
-    for _ in range(60):
-        move, _ = choose_action(grid, pos, np.stack([pos, target]), cfg)
+    for _ in range(60):  # a walking route through the air: rows first, then columns
+        steps = [pos + (min(k, target[0] - pos[0]), 0) for k in range(target[0] - pos[0] + 1)]
+        steps += [steps[-1] + (0, k) for k in range(1, target[1] - steps[-1][1] + 1)]
+        move, _ = choose_action(grid, pos, np.array(steps), cfg)
         if move == 0:
             break
         from hmars_rl.world.grid import MOVES

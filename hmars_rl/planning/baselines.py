@@ -40,7 +40,7 @@ from hmars_rl.envs.config import EnvConfig, GroupConfig
 from hmars_rl.envs.view import PlannerView
 from hmars_rl.errors import ConfigError
 from hmars_rl.planning.base import Alternative, Decision, Planner, can_defuse_now, defuse_action, path_action, register
-from hmars_rl.planning.rewards import group_reward
+from hmars_rl.planning.rewards import footprint_values, group_reward
 from hmars_rl.world import belief as bel
 from hmars_rl.world.grid import MOVES, GridMap, move_cost, n_moves, step_is_legal
 from hmars_rl.world.paths import distance_grid
@@ -245,10 +245,21 @@ class PlanContext:
         return self.decision(a, action, target, path, value, values, alternatives)
 
     def free_rewards(self, group: str, belief: Optional[np.ndarray] = None) -> np.ndarray:
-        """(N,) ``group``'s reward at every free cell (free-index order), clipped at 0."""
+        """(N,) ``group``'s reward at every free cell (free-index order), clipped at 0.
+
+        Equal to :func:`~hmars_rl.planning.rewards.group_reward` at all free cells (tested).
+        For drones the per-cell expected entropy reduction is evaluated once per map cell and
+        then summed over each footprint with ``rewards.footprint_values``, instead of once per
+        (cell, footprint cell) pair: ~F times fewer log evaluations (F = 29 cells at radius 3).
+        """
         cells = self.grid.cells
         b = self.belief if belief is None else belief
-        r = group_reward(group, b, cells[:, 0], cells[:, 1], group_config(self.cfg, group))
+        gcfg = group_config(self.cfg, group)
+        if group == "drones":
+            per_cell = bel.expected_entropy_reduction(b.astype(np.float64), gcfg.pd, gcfg.pfa)
+            r = footprint_values(per_cell, cells[:, 0], cells[:, 1], gcfg.sensor_radius).sum(1)
+        else:
+            r = group_reward(group, b, cells[:, 0], cells[:, 1], gcfg)
         return np.maximum(r, 0.0)
 
 

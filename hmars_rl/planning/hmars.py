@@ -37,11 +37,12 @@ sums follow); a phase-2 destination region is claimed at its level (its ``S`` sc
 all-zero belief) and no local reward, the agent stays (``phase=3``, ``values["no_reward"] =
 1``).
 
-**Paths between regions** are searched only over the cells of the regions on the region-level
-route: the shortest path from the current to the destination region on the region adjacency
-graph (edges weighted by medoid distance, as ``travel``), cached per source region. A
-breadth-first search over those cells from the agent finds the nearest cell of the
-destination (a boundary cell of it) in moves, i.e. in steps of time. The regions are
+**Paths between regions** are searched only over the cells of the finest regions on a
+region-level route: the shortest path on the finest level's region adjacency graph (edges
+weighted by medoid distance, as ``travel``; cached per source region) from the agent's finest
+region to the finest region of the destination nearest it by ``travel`` (the destination
+itself on the finest level). A breadth-first search over those cells from the agent finds the
+nearest cell of the destination (a boundary cell of it) in moves, i.e. in steps of time. The regions are
 connected and consecutive route regions adjacent, so the search always succeeds on a
 connected map; should it fail (an inconsistent hierarchy) a search over the whole map is
 tried, and a region still unreachable is skipped for the next best one (if none is left, the
@@ -142,6 +143,7 @@ class HierarchyTables:
         self.levels = levels
         self.cells_order, self.cells_indptr, self.children, self._graphs = [], [], [], []
         self._pred: list[dict[int, np.ndarray]] = []
+        self._ancestor: list[Optional[np.ndarray]] = [None] * len(levels)
         for l, lv in enumerate(levels):
             order = np.argsort(lv.region_of_cell, kind="stable").astype(np.int64)
             indptr = np.concatenate([[0], np.cumsum(np.bincount(lv.region_of_cell, minlength=lv.n_regions))]).astype(np.int64)
@@ -160,6 +162,14 @@ class HierarchyTables:
             wgt = np.maximum(wgt, 1e-6)  # csgraph treats explicit zeros as missing edges
             self._graphs.append(sp.csr_matrix((wgt, (adj.row, adj.col)), shape=(lv.n_regions, lv.n_regions)))
             self._pred.append({})
+
+    def descendants(self, l: int, k: int) -> np.ndarray:
+        """The finest regions inside region ``k`` of level ``l``."""
+        if self._ancestor[l] is None:
+            fl = len(self.levels) - 1
+            first = self.cells_order[fl][self.cells_indptr[fl][:-1]]  # one cell of each finest region
+            self._ancestor[l] = np.asarray(self.levels[l].region_of_cell, dtype=np.int64)[first]
+        return np.flatnonzero(self._ancestor[l] == k)
 
     def region_cells(self, l: int, k: int) -> np.ndarray:
         return self.cells_order[l][self.cells_indptr[l][k] : self.cells_indptr[l][k + 1]]
@@ -387,11 +397,13 @@ class _Call:
                                  best_local_reward=best_local)
         return self._phase2(a, name, group, gcfg, pos, start, prefix, belief, best_local)
 
-    def _solve(self, ids: np.ndarray, start_local: int, group: str, gcfg: GroupConfig, belief: np.ndarray):
+    def _solve(self, ids: np.ndarray, start_local: int, group: str, gcfg: GroupConfig, belief: np.ndarray,
+               r: Optional[np.ndarray] = None):
         """MARS's cell MDP on the sub-graph of cells ``ids``: rewards, values, greedy path (local ids)."""
         cells = self.grid.cells
         local = sub_table(self.tables.table, ids, self.tables.scratch)
-        r = group_reward(group, belief, cells[ids, 0], cells[ids, 1], gcfg)
+        if r is None:
+            r = group_reward(group, belief, cells[ids, 0], cells[ids, 1], gcfg)
         v, sweeps = value_iteration(local, r, self.p.gamma, self.p.tol, self.p.max_iter)
         states = greedy_path(v, start_local, local)
         return local, r, v, sweeps, states
@@ -441,7 +453,7 @@ class _Call:
         thr = self.p.local_threshold[group]
         if not (best >= thr and best > 0):
             return None, best
-        local, r, v, sweeps, states = self._solve(ids, s_loc, group, gcfg, belief)
+        local, r, v, sweeps, states = self._solve(ids, s_loc, group, gcfg, belief, r)
         return self._cell_decision(name, group, gcfg, pos, prefix, 1, ids, s_loc, local, r, v, sweeps, states,
                                    {"best_local_reward": best, "threshold": thr, "window_radius": float(rad)},
                                    steps=steps), best
@@ -511,12 +523,20 @@ class _Call:
     def _route_path(self, l: int, cur: int, dst: int, start: int) -> Optional[np.ndarray]:
         """Free indices of a path from ``start`` to the nearest cell of level-``l`` region ``dst``.
 
-        Searched over the cells of the regions on the region-level route; the whole map if that
-        fails; ``None`` if ``dst`` is unreachable.
+        Searched over the cells of the finest regions on the finest-level route from the agent's
+        region to the finest region of ``dst`` nearest it (by ``travel``); over the whole map if
+        that fails; ``None`` if ``dst`` is unreachable.
         """
-        route = self.ht.route(l, cur, dst)
+        fl = len(self.levels) - 1
+        here = int(self.regions[fl][start])
+        if l == fl:
+            goal = dst
+        else:
+            kids = self.ht.descendants(l, dst)
+            goal = int(kids[np.argmin(self.levels[fl].travel[here, kids])])
+        route = self.ht.route(fl, here, goal)
         if route is not None:
-            ids = np.concatenate([self.ht.region_cells(l, k) for k in route])
+            ids = np.concatenate([self.ht.region_cells(fl, k) for k in route])
             found = self._bfs_to_region(ids, int(np.flatnonzero(ids == start)[0]), l, dst)
             if found is not None:
                 return found
@@ -532,7 +552,7 @@ class _Call:
             valid = nb != np.arange(ids.size, dtype=np.int64)[:, None]
             indptr = np.concatenate([[0], np.cumsum(valid.sum(1))])
             indices = nb[valid]
-            graph = sp.csr_matrix((np.ones(indices.size, dtype=np.int8), indices, indptr), shape=(ids.size, ids.size))
+            graph = sp.csr_matrix((np.ones(indices.size), indices, indptr), shape=(ids.size, ids.size))
             in_dst = self.regions[l][ids] == dst
         order, pred = breadth_first_order(graph, s, directed=True, return_predecessors=True)
         hit = order[in_dst[order]]

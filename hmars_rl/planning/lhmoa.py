@@ -11,15 +11,17 @@ simulator steps from the agent's cell:
   expected targets found for humans) over the distinct cells the path lands on, each counted
   once, the start cell not at all (it was sensed on arrival); *cost* (minimise) = cells
   travelled (1 per straight sub-step, sqrt 2 per diagonal);
-- **labels**: every partial path is a label ``(reward, cost, steps, cell, visited cells)``;
-  every label is also a complete path (the agent may stop anywhere), so the answer is the
+- **labels**: every partial path is a label ``(reward, cost, steps, cell, collected)``, where
+  *collected* is the set of positive-reward cells it landed on (rewards below 1e-12 count as
+  0); every label is also a complete path (the agent may stop anywhere), so the answer is the
   Pareto front of all labels, the zero-length path (0, 0) included;
 - **dominance at a cell** (exact): label ``a`` prunes label ``b`` at the same cell when
-  ``a.steps <= b.steps``, ``a.cost <= b.cost`` and every cell ``b`` visited but ``a`` did not has
-  zero reward. Then for any continuation ``s``, ``reward(a + s) >= reward(b + s)`` (rewards are
-  >= 0) and ``cost(a + s) <= cost(b + s)``, so no Pareto value is lost. A plain
-  ``(reward, cost)`` comparison would be wrong here: ``a`` may already hold the cells ``b`` is
-  about to collect;
+  ``a.steps <= b.steps``, ``a.cost <= b.cost`` and ``b.collected`` is a subset of
+  ``a.collected``. Then for any continuation ``s``, ``reward(a + s) >= reward(b + s)`` (whatever
+  ``s`` adds to ``b`` it adds to ``a`` unless ``a`` holds it already) and ``cost(a + s) <=
+  cost(b + s)``, so no Pareto value is lost. A plain ``(reward, cost)`` comparison is not a
+  valid dominance here, because each cell counts once: if ``a`` collected x (0.5) and ``b``
+  collected y (0.2), a continuation through x gives ``b`` 0.7 and ``a`` still 0.5;
 - **heuristic** (admissible, for reward; 0 for cost): with ``m`` steps left from cell ``x``,
   ``h = min(sum of the m largest rewards in the window, sum_{j=1..m} max reward within j*speed
   cells of x)``; the j-th next landing lies within ``j * speed`` cells (L1 when 4-connected,
@@ -75,6 +77,9 @@ from hmars_rl.world.grid import MOVES, move_cost
 
 #: Rewards and costs closer than this are equal.
 TOL = 1e-12
+
+#: Cell rewards below this count as 0 (nothing to collect there).
+ZERO = 1e-12
 
 RewardSource = Union[np.ndarray, Callable[[np.ndarray, np.ndarray], np.ndarray]]
 
@@ -144,20 +149,23 @@ class SearchStats:
 
 
 class _Label:
-    __slots__ = ("R", "C", "k", "cell", "visited", "parent", "move", "alive")
+    """A partial path: reward R, cost C, steps k, its cell, the positive-reward cells it
+    collected (``got``), and its parent for reading the path back."""
 
-    def __init__(self, R: float, C: float, k: int, cell: int, visited: frozenset, parent: Optional["_Label"], move: int):
-        self.R, self.C, self.k, self.cell, self.visited = R, C, k, cell, visited
-        self.parent, self.move, self.alive = parent, move, True
+    __slots__ = ("R", "C", "k", "cell", "got", "parent", "move", "alive", "f")
+
+    def __init__(self, R: float, C: float, k: int, cell: int, got: frozenset, parent: Optional["_Label"],
+                 move: int, f: float = 0.0):
+        self.R, self.C, self.k, self.cell, self.got = R, C, k, cell, got
+        self.parent, self.move, self.alive, self.f = parent, move, True, f
 
 
-def dominates(a: _Label, b: _Label, reward: list[float]) -> bool:
+def dominates(a: _Label, b: _Label) -> bool:
     """Whether every continuation of ``a`` weakly dominates the same continuation of ``b``
-    (both at one cell): ``a`` used no more steps and cost, and all that ``b`` collected that
-    ``a`` did not is worth 0."""
-    if a.k > b.k or a.C > b.C + TOL or b.R > a.R + TOL:
-        return False
-    return sum(reward[c] for c in b.visited - a.visited) <= TOL
+    (both at one cell): ``a`` used no more steps and cost, and collected every positive-reward
+    cell ``b`` collected (so whatever ``b`` may still collect, ``a`` may too, and ``a`` holds
+    the reward of ``b``'s cells already)."""
+    return a.k <= b.k and a.C <= b.C + TOL and b.got <= a.got
 
 
 class _Front:
@@ -184,32 +192,37 @@ class _Front:
         return True
 
 
+def _f_of(lab: _Label) -> float:
+    return lab.f
+
+
 def _search(reward: list[float], neighbours: Callable[[int], list[tuple[int, int, float]]], start: int,
             horizon: int, heuristic: Callable[[int, int], float], *, max_labels_per_cell: Optional[int],
             max_expansions: Optional[int], prune: bool) -> tuple[list[_Label], SearchStats]:
     """The multi-objective search on an abstract graph of integer cells (see the module docstring).
 
-    :param reward: reward of each cell (>= 0; the start's is ignored).
+    :param reward: reward of each cell (>= 0; the start's must be 0).
     :param neighbours: ``cell -> [(move, next cell, cost)]``, stay excluded.
     :param heuristic: ``(cell, steps left) -> upper bound of the reward still to collect``.
     :return: the front's labels by increasing cost, and the statistics.
     """
     st = SearchStats()
-    root = _Label(0.0, 0.0, 0, start, frozenset((start,)), None, 0)
+    root = _Label(0.0, 0.0, 0, start, frozenset(), None, 0)
     front = _Front()
     front.add(root)
     store: dict[int, list[_Label]] = {start: [root]}
     heap: list[tuple[float, float, int, _Label]] = []
-    h0 = heuristic(start, horizon)
-    if horizon > 0 and h0 > TOL:
-        heapq.heappush(heap, (-h0, 0.0, 0, root))
+    root.f = heuristic(start, horizon)
+    if horizon > 0 and root.f > TOL:
+        heapq.heappush(heap, (-root.f, 0.0, 0, root))
     tie = 1
     keep_store = prune or max_labels_per_cell is not None
+    cap = max_labels_per_cell
     while heap:
         _, _, _, lab = heapq.heappop(heap)
         if not lab.alive:
             continue
-        if prune and front.best_reward(lab.C) >= lab.R + heuristic(lab.cell, horizon - lab.k) - TOL:
+        if prune and front.best_reward(lab.C) >= lab.f - TOL:
             st.pruned_filter += 1
             continue
         if max_expansions is not None and st.expansions >= max_expansions:
@@ -218,42 +231,51 @@ def _search(reward: list[float], neighbours: Callable[[int], list[tuple[int, int
         st.expansions += 1
         k2 = lab.k + 1
         for move, n, c in neighbours(lab.cell):
-            seen = n in lab.visited
-            child = _Label(lab.R + (0.0 if seen else reward[n]), lab.C + c, k2, n,
-                           lab.visited if seen else lab.visited | {n}, lab, move)
+            r = reward[n]
+            if r > 0.0 and n not in lab.got:
+                R2, got = lab.R + r, lab.got | {n}
+            else:
+                R2, got = lab.R, lab.got
+            C2 = lab.C + c
             st.generated += 1
-            bucket = store.setdefault(n, []) if keep_store else []
-            if prune:
-                if any(dominates(b, child, reward) for b in bucket):
+            bucket = store.get(n) if keep_store else None
+            if bucket is None:
+                bucket = []
+                if keep_store:
+                    store[n] = bucket
+            if prune and bucket:
+                # Dominance both ways (see dominates(), inlined: this is the inner loop).
+                if any(b.k <= k2 and b.C <= C2 + TOL and got <= b.got for b in bucket):
                     st.pruned_dominance += 1
                     continue
-                kept = []
-                for b in bucket:
-                    if dominates(child, b, reward):
-                        b.alive = False
-                        st.pruned_dominance += 1
-                    else:
-                        kept.append(b)
-                bucket[:] = kept
+                kept = [b for b in bucket if not (k2 <= b.k and C2 <= b.C + TOL and b.got <= got)]
+                if len(kept) < len(bucket):
+                    for b in bucket:
+                        if k2 <= b.k and C2 <= b.C + TOL and b.got <= got:
+                            b.alive = False
+                    st.pruned_dominance += len(bucket) - len(kept)
+                    bucket[:] = kept
+            child = _Label(R2, C2, k2, n, got, lab, move)
             front.add(child)
             if k2 >= horizon:
                 continue
             hc = heuristic(n, horizon - k2)
             if hc <= TOL:
                 continue  # nothing left to gain: continuations only add cost
-            if prune and front.best_reward(child.C) >= child.R + hc - TOL:
+            child.f = R2 + hc
+            if prune and front.best_reward(C2) >= child.f - TOL:
                 st.pruned_filter += 1
                 continue
-            if max_labels_per_cell is not None and len(bucket) >= max_labels_per_cell:
-                worst = min(bucket, key=lambda b: b.R + heuristic(b.cell, horizon - b.k))
+            if cap is not None and len(bucket) >= cap:
+                worst = min(bucket, key=_f_of)
                 st.evicted += 1
-                if worst.R + heuristic(worst.cell, horizon - worst.k) >= child.R + hc:
+                if worst.f >= child.f:
                     continue
                 worst.alive = False
                 bucket.remove(worst)
             if keep_store:
                 bucket.append(child)
-            heapq.heappush(heap, (-(child.R + hc), child.C, tie, child))
+            heapq.heappush(heap, (-child.f, C2, tie, child))
             tie += 1
     return front.L, st
 
@@ -308,7 +330,8 @@ def search_problem(reward: RewardSource, mover: Mover, start: Cell, horizon: int
         local[stand] = reward(rows[stand], cols[stand])
     else:
         local = np.where(stand, np.asarray(reward, dtype=np.float64)[r0:r1, c0:c1], 0.0)
-    local = np.maximum(np.nan_to_num(local, nan=0.0), 0.0)
+    local = np.nan_to_num(local, nan=0.0)
+    local[local < ZERO] = 0.0  # negative rounding noise and dust: exactly 0 (not "collected")
     local[sr - r0, sc - c0] = 0.0
     # Landing cell (local flat index, -1: no move) and cost of every move from every window cell,
     # sub-step by sub-step as the simulator moves. Moves from cells reached within the horizon

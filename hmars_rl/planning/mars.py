@@ -24,24 +24,35 @@ section 5. The choices:
   copy of the belief for that agent's group, ``p`` of those cells is multiplied by
   ``claim_discount`` (0 by default), so the agents after it do not chase the same cells.
   Claims are per group: a drone sensing an area does not make it less worth a human's visit.
-  Confirmed, undefused mines are never claimed away from humans when defusing is dyadic, so
-  that both humans are drawn to the same mine.
-- **Defusing**: a human who can defuse a confirmed mine from where it stands
-  (:func:`~hmars_rl.planning.base.can_defuse_now`) defuses (``values["defuse"] = 1``).
-- **Flying drones plan over the free-cell graph** like walkers (their paths stay legal for a
+  The team's mine (below) is never claimed away from the humans: with dyadic defusing all
+  of them must come.
+- **Defusing**: with single defusing, a human who can defuse a confirmed mine from where it
+  stands (:func:`~hmars_rl.planning.base.can_defuse_now`) defuses (``values["defuse"] = 1``).
+  With dyadic (team) defusing that rule deadlocks when two humans stand at two different
+  mines, so the defusers pick one *team mine* (:func:`team_mine`: the open mine whose
+  ``team_size``-th nearest defuser is nearest); only it is defused (a human there keeps
+  defusing while it waits), and the other confirmed mines are hidden (``p = 0``) from the
+  humans' working belief until it is done, so every human heads for the same mine.
+- **Flying drones plan over the free-cell graph** like walkers (their paths are legal for a
   walker too). A drone that stands over an obstacle first heads, in straight steps through
   the air, to the nearest free cell (Euclidean) and plans from there; only the cells of that
-  prefix may be obstacles.
+  prefix may be obstacles. A flyer of speed > 1 moves several cells a step in one direction
+  and cannot follow a path that turns (it would overshoot into a building and oscillate): it
+  takes the move whose landing cell is nearest the target instead
+  (:func:`choose_action`, ``values["flight"] = 1``). That move may pass over or land on
+  obstacles, which flying allows; walkers and speed-1 agents always take the path's first
+  move, a legal step on the free-cell graph.
 - **Nothing to find**: when every reward is zero (e.g. an all-zero belief) the agent stays
-  (``values["no_reward"] = 1``). When the agent's part of the value function is all zero
-  (rewards lie beyond the distance the converged values reach), it walks the shortest path to
-  the nearest cell of positive reward (``values["fallback_nearest"] = 1``); if none is reachable
-  it stays.
+  (``values["no_reward"] = 1``). When the greedy path ends on a cell without reward (rewards
+  lie beyond the distance the converged values reach), it walks the shortest path to the
+  nearest cell of positive reward (``values["fallback_nearest"] = 1``); if none is reachable
+  (a map with several components) it stays (``no_reward``).
 
 ``Decision.values`` holds ``reward`` (of the target cell), ``value`` (``V`` at the agent's cell),
 ``target_value``, ``distance`` (path cost in cells), ``iterations`` and ``gamma``;
-``alternatives`` are the next best distinct targets: local maxima of ``V`` outside the chosen
-target's footprint (and each other's), by value.
+``alternatives`` are the next best distinct targets: cells where staying is optimal (local
+maxima of ``V``) outside the chosen target's footprint and each other's, valued from the agent
+as ``gamma^distance * V`` (a lower bound of heading there), best first.
 
 The helpers below (claims, entry cells, alternatives) are shared with
 :mod:`hmars_rl.planning.hmars`.

@@ -1,0 +1,80 @@
+"""Fast episode frames (PIL, no matplotlib figure per frame) and GIFs.
+
+A frame shows the belief (viridis, scaled to the frame's largest cell probability; obstacles
+light grey), each agent's planned path, drones as magenta triangles, humans as orange discs,
+confirmed mines as red crosses and defused ones as green plus signs. Colours follow
+:mod:`hmars_rl.guidance.render`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping, Optional, Sequence
+
+import numpy as np
+from PIL import Image, ImageDraw
+
+from hmars_rl.envs.view import PlannerView
+from hmars_rl.guidance.render import BELIEF_OBSTACLE_RGB
+from hmars_rl.planning.base import Decision
+
+_DRONE = (230, 60, 230)
+_HUMAN = (255, 140, 20)
+_MINE = (228, 26, 28)
+_DEFUSED = (34, 221, 34)
+
+
+def _viridis() -> np.ndarray:
+    from matplotlib import colormaps
+
+    return (colormaps["viridis"](np.linspace(0, 1, 256))[:, :3] * 255).astype(np.uint8)
+
+
+def frame(view: PlannerView, decisions: Optional[Mapping[str, Decision]] = None, *, scale: Optional[int] = None,
+          caption: str = "") -> Image.Image:
+    """One RGB frame of the view (and the decisions' paths)."""
+    grid = view.world.grid
+    h, w = grid.shape
+    s = scale or max(1, 512 // max(h, w))
+    p = np.where(grid.free, view.belief, 0.0)
+    top = float(p.max()) or 1.0
+    rgb = _viridis()[np.clip((p / top * 255).astype(int), 0, 255)]
+    rgb[~grid.free] = (np.array(BELIEF_OBSTACLE_RGB) * 255).astype(np.uint8)
+    img = Image.fromarray(rgb).resize((w * s, h * s), Image.NEAREST)
+    draw = ImageDraw.Draw(img)
+    centre = lambda rc: (rc[1] * s + s / 2, rc[0] * s + s / 2)  # noqa: E731
+    for name, d in (decisions or {}).items():
+        if len(d.path) > 1:
+            colour = _DRONE if d.group == "drones" else (255, 255, 255)
+            draw.line([centre(rc) for rc in d.path.tolist()], fill=colour, width=max(1, s // 2))
+    mine_cells = view.mine_cells
+    for cell, done in zip(mine_cells[view.mine_confirmed].tolist(), view.mine_defused[view.mine_confirmed].tolist()):
+        x, y = centre((cell // w, cell % w))
+        r = max(3, int(1.2 * s))
+        if done:
+            draw.line([(x - r, y), (x + r, y)], fill=_DEFUSED, width=max(2, s))
+            draw.line([(x, y - r), (x, y + r)], fill=_DEFUSED, width=max(2, s))
+        else:
+            draw.line([(x - r, y - r), (x + r, y + r)], fill=_MINE, width=max(2, s))
+            draw.line([(x - r, y + r), (x + r, y - r)], fill=_MINE, width=max(2, s))
+    for (row, col), group in zip(view.positions.tolist(), view.agent_groups):
+        x, y = centre((row, col))
+        r = max(3, int(1.2 * s))
+        if group == "drones":
+            draw.polygon([(x, y - r), (x - r, y + r), (x + r, y + r)], fill=_DRONE, outline=(0, 0, 0))
+        else:
+            draw.ellipse([x - r, y - r, x + r, y + r], fill=_HUMAN, outline=(0, 0, 0))
+    if caption:
+        draw.rectangle([0, 0, img.width, 12], fill=(0, 0, 0))
+        draw.text((3, 0), caption, fill=(255, 255, 255))
+    return img
+
+
+def save_gif(frames: Sequence[Image.Image], path: str | Path, *, ms_per_frame: int = 120) -> Path:
+    """Write frames as a looping GIF."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not frames:
+        raise ValueError("no frames to write")
+    frames[0].save(path, save_all=True, append_images=list(frames[1:]), duration=ms_per_frame, loop=0, optimize=True)
+    return path
