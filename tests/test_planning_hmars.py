@@ -77,7 +77,8 @@ def test_phase2_goes_to_the_nearest_boundary_cell_of_the_best_region(strip):
     d = human(strip, pos, spot(strip, [hot]), window_radius=3)
     k = region_of(strip, hot)
     assert d.phase == 2 and d.target_region == k
-    assert int(d.values["region"]) == k and d.values["penalty"] == pytest.approx(d.values["travel"] * 0.001)
+    assert int(d.values["region"]) == k
+    assert d.values["penalty"] == pytest.approx(d.values["travel"] * hm.DEFAULT_TRAVEL_PENALTY["humans"])
     lv = strip.finest
     assert strip.grid.index_of(*d.target_cell) in set(lv.boundary(k).tolist())
     inside = lv.region_of_cell[strip.grid.cell_index[d.path[:, 0], d.path[:, 1]]] == k

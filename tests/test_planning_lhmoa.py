@@ -124,6 +124,12 @@ def path_values(p, grid, reward, start, speed, flies):
     return R, C
 
 
+def test_zero_horizon_front_is_the_stay_path():
+    grid = tiny_grid(0)
+    res = pareto_front(tiny_reward(grid, 0), Mover(grid, GroupConfig(), 4), tuple(grid.cells[0]), 0)
+    assert [(p.reward, p.cost, p.steps) for p in res.front] == [(0.0, 0.0, 0)]
+
+
 def test_pruning_cuts_work_but_not_the_front():
     grid = tiny_grid(7, shape=(7, 8), density=0.15)
     reward = tiny_reward(grid, 7)
@@ -222,14 +228,18 @@ def core_view(small_world):
 def test_weight_extremes(core_view):
     cfg, core, view = core_view
     hi = LHMOAStar(cfg, horizon=6, weight=1.0, claim=False)
-    lo = LHMOAStar(cfg, horizon=6, weight=0.0, claim=False)
-    dec_hi, dec_lo = hi.plan(view), lo.plan(view)
+    lo = LHMOAStar(cfg, horizon=6, weight=0.0, claim=False, allow_stay=True)
+    lo_moving = LHMOAStar(cfg, horizon=6, weight=0.0, claim=False)
+    dec_hi, dec_lo, dec_lm = hi.plan(view), lo.plan(view), lo_moving.plan(view)
     for name in view.agent_names:
         front = hi.last_results[name].front
+        assert len(front) > 2
         assert dec_hi[name].values["reward"] == pytest.approx(max(p.reward for p in front))
         assert dec_hi[name].values["reward"] > 0 and dec_hi[name].action != 0
-        assert dec_lo[name].values["path_cost"] == 0.0 and dec_lo[name].action == 0
+        assert dec_lo[name].values["path_cost"] == 0.0 and dec_lo[name].action == 0  # min cost: stay
         assert len(dec_lo[name].path) == 1
+        assert dec_lm[name].values["path_cost"] == pytest.approx(front[1].cost)  # cheapest moving member
+        assert dec_lm[name].action != 0
     mid = LHMOAStar(cfg, horizon=6, weight=0.5, claim=False).plan(view)
     for name in view.agent_names:
         assert dec_lo[name].values["path_cost"] <= mid[name].values["path_cost"] <= dec_hi[name].values["path_cost"]
@@ -241,6 +251,10 @@ def test_weighted_choice_normalises_and_breaks_ties_to_cheaper():
     front = [ParetoPath(r, c, (), np.zeros((1, 2), np.int64)) for r, c in [(0, 0), (2, 1), (3, 2), (4, 4)]]
     assert weighted_choice(front, 1.0)[0] == 3
     assert weighted_choice(front, 0.0)[0] == 0
+    assert weighted_choice(front, 0.0, allow_stay=False)[0] == 1
+    below = [ParetoPath(r, c, (), np.zeros((1, 2), np.int64)) for r, c in [(0, 0), (1, 2), (4, 4)]]
+    assert weighted_choice(below, 0.5)[0] == 0  # every score <= 0: stay wins ...
+    assert weighted_choice(below, 0.5, allow_stay=False)[0] == 2  # ... unless it may not compete
     i, score = weighted_choice(front, 0.5)  # 0.5*r/4 - 0.5*c/4: 0, .125, .125, 0 -> tie to cost 1
     assert i == 1 and score[2] == pytest.approx(score[1])
 

@@ -447,7 +447,7 @@ class LawnmowerPlanner(Planner):
     def __init__(self, env_config: EnvConfig, **params: Any):
         super().__init__(env_config, **params)
         self.p = parse_params(LawnmowerParams, "lawnmower", params)
-        self._sweeps: dict[tuple[int, str], list[np.ndarray]] = {}
+        self._sweeps: dict[tuple[GridMap, str, int], list[np.ndarray]] = {}
         self.reset()
 
     def reset(self) -> None:
@@ -466,7 +466,7 @@ class LawnmowerPlanner(Planner):
 
     def sweeps(self, grid: GridMap, group: str, n_agents: int) -> list[np.ndarray]:
         """The sweep (free indices in visiting order) of each of ``n_agents`` agents of ``group``."""
-        key = (id(grid), group, n_agents)
+        key = (grid, group, n_agents)  # GridMap hashes by identity
         if key not in self._sweeps:
             self._sweeps[key] = self._build_sweeps(grid, self.spacing(group), n_agents)
         return self._sweeps[key]

@@ -97,7 +97,7 @@ GROUPS = ("drones", "humans")
 
 #: Defaults of the per-group parameters (reward units: nats for drones, targets for humans).
 DEFAULT_LOCAL_THRESHOLD = {"drones": 0.5, "humans": 0.5}
-DEFAULT_TRAVEL_PENALTY = {"drones": 0.002, "humans": 0.001}
+DEFAULT_TRAVEL_PENALTY = {"drones": 0.002, "humans": 0.003}
 
 PerGroup = Union[float, Mapping[str, float]]
 
@@ -272,7 +272,8 @@ class HMARS(Planner):
     :param local_threshold: phase-1 threshold on the best reward in the window, in the group's
         reward units; a number or ``{"drones": x, "humans": y}`` (default 0.5 nats / 0.5 targets).
     :param travel_penalty: phase-2 penalty per cell of region travel distance, in the group's
-        reward units; a number or per group (default 0.002 / 0.001).
+        reward units; a number or per group (default 0.002 / 0.003, tuned on the default 64 x 64
+        city config over 8 seeds: the penalty mattered little between 0.001 and 0.006).
     :param exhausted_fraction: a region with ``S <= exhausted_fraction * median(S)`` is exhausted
         (default 0.1).
     :param gamma, tol, max_iter: value iteration of phases 1 and 3 (as MARS).

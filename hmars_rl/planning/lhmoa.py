@@ -31,7 +31,11 @@ simulator steps from the agent's cell:
   reward >= its reward + h (no continuation can add a front member);
 - **choice**: among the front, maximise ``w * reward / max_reward - (1 - w) * cost / max_cost``
   (normalised by the front's extremes; ties to the cheaper path). ``w = 1`` takes the
-  largest reward, ``w = 0`` the cheapest path, which is to stay.
+  largest reward, ``w = 0`` the cheapest path. By default (``allow_stay = False``) the
+  zero-length path does not compete while the front has another member: on a front below the
+  diagonal (reward only far away, or growing linearly with cost) it would win every replan and
+  the agent would stand still for good. With ``allow_stay = True`` it competes, and ``w = 0``
+  means stay.
 
 Bounds: the search works in the window of ``horizon * speed`` cells around the agent, keeps at
 most ``max_labels_per_cell`` open labels per cell (evicting the lowest ``reward + h``) and stops
@@ -93,6 +97,8 @@ class LHMOAParams:
     max_labels_per_cell: int = fld(6, "open labels kept per cell (the lowest reward + heuristic is evicted)")
     max_expansions: int = fld(4000, "label expansions per agent and plan, then the front found so far is used")
     prune: bool = fld(True, "dominance pruning at cells and filtering by the front (off: plain enumeration, for tests)")
+    allow_stay: bool = fld(False, "let the zero-length path compete in the weighted choice (then w = 0 means stay); "
+                                  "false: the best path that moves, whenever one collects anything")
     claim: bool = fld(True, "a chosen path's cells earn nothing for later agents of the same group")
     assist: bool = fld(True, "dyadic defusing: send the nearest humans to a confirmed mine together")
     beyond_horizon: bool = fld(True, "nothing to gain within the horizon: head for the greedy target of the whole map")
@@ -411,16 +417,20 @@ def pareto_front(reward: RewardSource, mover: Mover, start: Cell, horizon: int, 
     return LHMOAResult(front, stats)
 
 
-def weighted_choice(front: list[ParetoPath], weight: float) -> tuple[int, np.ndarray]:
+def weighted_choice(front: list[ParetoPath], weight: float, allow_stay: bool = True) -> tuple[int, np.ndarray]:
     """Index of the front member maximising ``w * reward / max reward - (1 - w) * cost / max cost``
-    (ties to the cheaper member), and every member's score."""
+    (ties to the cheaper member), and every member's score.
+
+    :param allow_stay: whether the zero-length path (``front[0]``) may be chosen while the front
+        has other members; False: the best *moving* member is chosen.
+    """
     R = np.array([p.reward for p in front])
     C = np.array([p.cost for p in front])
     rn = R / R.max() if R.max() > TOL else np.zeros_like(R)
     cn = C / C.max() if C.max() > TOL else np.zeros_like(C)
     score = weight * rn - (1.0 - weight) * cn
-    best = 0
-    for i in range(1, len(front)):
+    best = 0 if allow_stay or len(front) == 1 else 1
+    for i in range(best + 1, len(front)):
         if score[i] > score[best] + TOL:
             best = i
     return best, score
@@ -479,10 +489,11 @@ class LHMOAStar(Planner):
         self.last_results[ctx.view.agent_names[a]] = res
         front, st = res.front, res.stats
         stats = {"front_size": float(len(front)), "expansions": float(st.expansions),
-                 "labels": float(st.generated), "capped": float(st.capped), "weight": self.p.weight}
+                 "labels": float(st.generated), "evicted": float(st.evicted), "stopped": float(st.stopped),
+                 "capped": float(st.capped), "weight": self.p.weight}
         if front[-1].reward <= TOL:
             return self._beyond_horizon(ctx, a, claimed, stats)
-        i, score = weighted_choice(front, self.p.weight)
+        i, score = weighted_choice(front, self.p.weight, self.p.allow_stay)
         chosen = front[i]
         order = sorted((j for j in range(len(front)) if j != i), key=lambda j: (-score[j], front[j].cost))
         alts = tuple(Alternative(float(score[j]), front[j].end, region_of(ctx.view, front[j].end),

@@ -127,8 +127,9 @@ def expected_entropy_reduction(p: Array, pd: float, pfa: float) -> Array:
     xp = _xp(p)
     pos = p_positive(p, pd, pfa)
     yes = p == p  # an all-True mask of p's shape, in p's own library
-    h_pos = binary_entropy(posterior(p, yes, pd, pfa))
-    h_neg = binary_entropy(posterior(p, ~yes, pd, pfa))
+    # The exact posteriors (no saturation limit): a clamped one could make the reduction negative.
+    h_pos = binary_entropy(posterior(p, yes, pd, pfa, limit=None))
+    h_neg = binary_entropy(posterior(p, ~yes, pd, pfa, limit=None))
     return binary_entropy(p) - pos * h_pos - (1 - pos) * h_neg
 
 
