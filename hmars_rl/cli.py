@@ -119,6 +119,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         cfg.env.seed = args.seed
     core = make_core(cfg.env, 1)
     planner = make_planner(args.planner, cfg.env)
+    if hasattr(planner, "attach"):  # the oracle reads the hidden mines from the core
+        planner.attach(core, 0)
     humans = {i: FollowerHuman(args.compliance, seed=cfg.env.seed + i)
               for i, g in enumerate(core.agent_group) if g == "humans"}
     frames = []
@@ -159,6 +161,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
         result = run_env_benchmark(batch_sizes=args.batch_sizes, steps=args.steps, repeats=args.repeats,
                                    maps=args.maps, maps_dir=args.maps_dir, progress=not args.quiet)
+    elif args.what == "planners":
+        from hmars_rl.evaluation.bench_planners import DEFAULT_MAPS, plot_planner_times, run_planner_benchmark
+
+        maps = args.maps if args.maps != _DEFAULT_ENV_MAPS else list(DEFAULT_MAPS)
+        result = run_planner_benchmark(maps=maps, replans=args.replans, cap_s=args.cap_s, maps_dir=args.maps_dir,
+                                       progress=not args.quiet)
+        if args.plot:
+            result["plot"] = str(plot_planner_times(result, args.plot))
     else:  # argparse restricts the choices
         raise HmarsError(f"unknown benchmark {args.what!r}")
     write_json(args.json, result)
@@ -172,6 +182,9 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default=None, help="YAML config (default: configs/default.yaml)")
     p.add_argument("--json", default=None, metavar="PATH", help="also write the results as JSON")
     p.add_argument("--maps-dir", default=None, help="folder searched first for named maps")
+
+
+_DEFAULT_ENV_MAPS = ["procedural64", "Boston_0_256"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -207,10 +220,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("bench", help="benchmarks (results with --json)")
-    p.add_argument("what", choices=["env"], help="env: simulator throughput")
+    p.add_argument("what", choices=["env", "planners"], help="env: simulator throughput; planners: replan time vs map size")
     p.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 64, 256, 1024])
-    p.add_argument("--maps", nargs="+", default=["procedural64", "Boston_0_256"],
-                   help="procedural64 (a 64x64 city map) and/or named maps")
+    p.add_argument("--maps", nargs="+", default=_DEFAULT_ENV_MAPS,
+                   help="env: procedural64 and/or named maps; planners: grid9x5 random32 random100 city200 and named maps")
+    p.add_argument("--replans", type=int, default=20, help="planners: timed replans per map")
+    p.add_argument("--cap-s", type=float, default=30.0, help="planners: skip a planner after a replan slower than this")
+    p.add_argument("--plot", default=None, metavar="PNG", help="planners: write the log-log plot")
     p.add_argument("--steps", type=int, default=200, help="timed steps per repeat")
     p.add_argument("--repeats", type=int, default=5, help="repeats (the median is reported)")
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's choice)")
