@@ -12,8 +12,8 @@ from hmars_rl.envs import EnvConfig, make_core, planner_view
 from hmars_rl.envs.view import PlannerView
 from hmars_rl.errors import ConfigError
 from hmars_rl.planning.base import PLANNERS, defuse_action, make_planner
+from hmars_rl.planning import lhmoa  # noqa: F401  (registers "lhmoa")
 from hmars_rl.planning.baselines import GreedyPlanner, LawnmowerPlanner, RandomPlanner
-from hmars_rl.planning.lhmoa import LHMOAStar
 from hmars_rl.planning.oracle import OraclePlanner
 from hmars_rl.planning.rewards import group_reward
 from hmars_rl.world import World

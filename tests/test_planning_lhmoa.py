@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import itertools
-import math
 
 import numpy as np
 import pytest
@@ -26,7 +25,6 @@ from hmars_rl.planning.lhmoa import (
 from hmars_rl.world import World
 from hmars_rl.world.grid import MOVES, GridMap, move_cost, n_moves, step_is_legal
 
-from tests.conftest import make_world
 
 
 # ------------------------------------------------------------------ brute force

@@ -1,5 +1,8 @@
 """The oracle: a planner that knows where the mines are (the upper bound on targets found).
 
+A reference bound in practice, not a proven optimum: it never searches, but its assignment of
+humans to mines is greedy (round by round, smallest summed distance), not an optimal tour.
+
 It reads the hidden truth, which no other planner sees, in one of two ways:
 
 - ``planner.attach(core, env)``: read ``core.mine_cell[env]`` and ``core.mine_defused[env]``
