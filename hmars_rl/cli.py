@@ -169,6 +169,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
                                        progress=not args.quiet)
         if args.plot:
             result["plot"] = str(plot_planner_times(result, args.plot))
+    elif args.what == "task":
+        from hmars_rl.evaluation.bench_task import TASK_MAPS, run_task_benchmark
+
+        maps = args.maps if args.maps != _DEFAULT_ENV_MAPS else list(TASK_MAPS)
+        result = run_task_benchmark(maps=maps, seeds=args.seeds, steps=args.steps, maps_dir=args.maps_dir,
+                                    planner_budget_s=args.planner_budget_s, progress=not args.quiet)
     else:  # argparse restricts the choices
         raise HmarsError(f"unknown benchmark {args.what!r}")
     write_json(args.json, result)
@@ -220,13 +226,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("bench", help="benchmarks (results with --json)")
-    p.add_argument("what", choices=["env", "planners"], help="env: simulator throughput; planners: replan time vs map size")
+    p.add_argument("what", choices=["env", "planners", "task"],
+                   help="env: simulator throughput; planners: replan time vs map size; task: targets found per planner")
     p.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 64, 256, 1024])
     p.add_argument("--maps", nargs="+", default=_DEFAULT_ENV_MAPS,
                    help="env: procedural64 and/or named maps; planners: grid9x5 random32 random100 city200 and named maps")
     p.add_argument("--replans", type=int, default=20, help="planners: timed replans per map")
     p.add_argument("--cap-s", type=float, default=30.0, help="planners: skip a planner after a replan slower than this")
     p.add_argument("--plot", default=None, metavar="PNG", help="planners: write the log-log plot")
+    p.add_argument("--seeds", type=int, default=20, help="task: seeds per planner and map")
+    p.add_argument("--planner-budget-s", type=float, default=900.0,
+                   help="task: a planner slower than this per map runs on fewer seeds (reported)")
     p.add_argument("--steps", type=int, default=200, help="timed steps per repeat")
     p.add_argument("--repeats", type=int, default=5, help="repeats (the median is reported)")
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's choice)")

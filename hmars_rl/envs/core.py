@@ -234,8 +234,9 @@ class SearchCore:
         if len(self.worlds) > 1:
             self.world_of_env[idx] = torch.randint(len(self.worlds), (n,), generator=self.torch_rng, device=self.device)
             self.world_base[idx] = self.world_of_env[idx] * self.HW
-        self.free[idx] = self.world_free[self.world_of_env[idx]]
-        self.region[idx] = self.world_region[self.world_of_env[idx]]
+            # With one world the per-env maps never change: no copy on reset.
+            self.free[idx] = self.world_free[self.world_of_env[idx]]
+            self.region[idx] = self.world_region[self.world_of_env[idx]]
         prior = torch.stack([self._prior(int(w)) for w in self.world_of_env[idx].tolist()])
         self.belief[idx] = 0
         self.belief[idx, : self.HW] = prior

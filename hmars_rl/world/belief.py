@@ -221,6 +221,9 @@ def scale_to_expected(weights: np.ndarray, n_targets: float) -> np.ndarray:
         raise ConfigError(f"n_targets: {n_targets!r} does not fit the prior's {support} possible cells")
     if n_targets == 0:
         return np.zeros_like(w)
+    c0 = n_targets / w.sum()
+    if c0 * w.max() <= 1.0:  # the common case: nothing saturates, a plain rescale is exact
+        return c0 * w
     ws = np.sort(w[w > 0])[::-1]
     rest = np.cumsum(ws[::-1])[::-1]  # rest[k] = sum of ws[k:]
     k = np.arange(min(len(ws), int(math.floor(n_targets)) + 1))
@@ -255,10 +258,11 @@ def hotspot_prior(
         )
     cells = np.argwhere(free)
     centres = cells[rng.choice(len(cells), size=n_hotspots, replace=len(cells) < n_hotspots)]
-    rr, cc = np.mgrid[: free.shape[0], : free.shape[1]]
+    rows, cols = np.arange(free.shape[0]), np.arange(free.shape[1])
     blobs = np.zeros(free.shape)
     for r, c in centres:
-        blobs += np.exp(-((rr - r) ** 2 + (cc - c) ** 2) / (2 * sigma**2))
+        # A Gaussian is separable: an outer product of two 1-D profiles, no (H, W) exp.
+        blobs += np.outer(np.exp(-((rows - r) ** 2) / (2 * sigma**2)), np.exp(-((cols - c) ** 2) / (2 * sigma**2)))
     blobs = blobs / blobs[free].sum()
     weights = ((1 - floor) * blobs + floor / free.sum()) * free
     return scale_to_expected(weights, n_targets)
