@@ -170,10 +170,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
         if args.plot:
             result["plot"] = str(plot_planner_times(result, args.plot))
     elif args.what == "task":
-        from hmars_rl.evaluation.bench_task import TASK_MAPS, run_task_benchmark
+        from hmars_rl.evaluation.bench_task import TASK_MAPS, TASK_PLANNERS, run_task_benchmark
 
         maps = args.maps if args.maps != _DEFAULT_ENV_MAPS else list(TASK_MAPS)
-        result = run_task_benchmark(maps=maps, seeds=args.seeds, steps=args.steps, maps_dir=args.maps_dir,
+        planners = args.planners or list(TASK_PLANNERS)
+        result = run_task_benchmark(maps=maps, planners=planners, seeds=args.seeds, steps=args.steps, maps_dir=args.maps_dir,
                                     planner_budget_s=args.planner_budget_s, progress=not args.quiet)
     else:  # argparse restricts the choices
         raise HmarsError(f"unknown benchmark {args.what!r}")
@@ -235,6 +236,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cap-s", type=float, default=30.0, help="planners: skip a planner after a replan slower than this")
     p.add_argument("--plot", default=None, metavar="PNG", help="planners: write the log-log plot")
     p.add_argument("--seeds", type=int, default=20, help="task: seeds per planner and map")
+    p.add_argument("--planners", nargs="+", default=None, help="task: planners to compare (default: all, oracle first)")
     p.add_argument("--planner-budget-s", type=float, default=900.0,
                    help="task: a planner slower than this per map runs on fewer seeds (reported)")
     p.add_argument("--steps", type=int, default=200, help="timed steps per repeat")

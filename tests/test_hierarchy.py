@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from hmars_rl.errors import ConfigError, MapError
@@ -418,3 +419,22 @@ def test_map_smaller_than_default_levels() -> None:
     assert [lv.n_regions for lv in h.levels] == [1, 1, 2]
     for coarse, fine in itertools.pairwise(h.levels):
         assert_parents(coarse, fine)
+
+
+STREET_MAPS_1024 = ("Berlin_0_1024", "Boston_0_1024", "NewYork_0_1024", "Paris_0_1024", "Paris_1_1024")
+
+
+@pytest.mark.parametrize("name", STREET_MAPS_1024)
+def test_large_street_maps_regions_connected(name: str) -> None:
+    """Every region of the 2-level hierarchy of each 1024 street map (~800k cells) is connected."""
+    from scipy.sparse.csgraph import connected_components
+
+    grid = load_map(name)
+    level = build_hierarchy(grid, levels=2).finest
+    assert level.n_regions == round(grid.n_free ** 0.5)
+    coo = grid.graph.tocoo()
+    same = level.region_of_cell[coo.row] == level.region_of_cell[coo.col]
+    inside = sp.csr_matrix((np.ones(int(same.sum())), (coo.row[same], coo.col[same])), shape=grid.graph.shape)
+    n_parts, labels = connected_components(inside, directed=False)
+    assert n_parts == level.n_regions  # one component per region: each region connected, none empty
+    assert np.bincount(level.region_of_cell, minlength=level.n_regions).min() > 0
