@@ -239,7 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--planners", nargs="+", default=None, help="task: planners to compare (default: all, oracle first)")
     p.add_argument("--planner-budget-s", type=float, default=900.0,
                    help="task: a planner slower than this per map runs on fewer seeds (reported)")
-    p.add_argument("--steps", type=int, default=200, help="timed steps per repeat")
+    p.add_argument("--steps", type=int, default=200, help="env: timed steps per repeat; task: steps per episode (the time budget)")
     p.add_argument("--repeats", type=int, default=5, help="repeats (the median is reported)")
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's choice)")
     p.add_argument("--quiet", action="store_true")

@@ -178,6 +178,7 @@ class SearchCore:
         self.world_base = torch.zeros(B, dtype=torch.long, device=dev)  # world_of_env * HW
         self.free = self.world_free[self.world_of_env].clone()
         self.region = self.world_region[self.world_of_env].clone()
+        self.region_slot = self._region_slots(self.region)
         self.belief = torch.zeros(B, self.HW + 1, device=dev)
         self.searched = torch.zeros(B, self.HW + 1, dtype=torch.bool, device=dev)
         self.target = torch.zeros(B, self.HW + 1, dtype=torch.bool, device=dev)
@@ -237,6 +238,7 @@ class SearchCore:
             # With one world the per-env maps never change: no copy on reset.
             self.free[idx] = self.world_free[self.world_of_env[idx]]
             self.region[idx] = self.world_region[self.world_of_env[idx]]
+            self.region_slot[idx] = self._region_slots(self.region[idx])
         prior = torch.stack([self._prior(int(w)) for w in self.world_of_env[idx].tolist()])
         self.belief[idx] = 0
         self.belief[idx, : self.HW] = prior
@@ -418,7 +420,10 @@ class SearchCore:
         return table[:, : self.HW].view(self.B, self.H, self.W)
 
     def _pool(self, images: torch.Tensor) -> torch.Tensor:
+        """(B, C, H, W) -> (B, C, G, G) block averages (adaptive pooling where G does not divide)."""
         g = self.config.observation.global_size
+        if self.H % g == 0 and self.W % g == 0:  # the same numbers, several times faster
+            return F.avg_pool2d(images, (self.H // g, self.W // g))
         return F.adaptive_avg_pool2d(images, (g, g))
 
     def _agent_maps(self, which: torch.Tensor) -> torch.Tensor:
@@ -430,11 +435,14 @@ class SearchCore:
         out.scatter_add_(1, gr * g + gc, which[None, :].float().expand(self.B, -1).contiguous())
         return out.view(self.B, g, g)
 
+    def _region_slots(self, region: torch.Tensor) -> torch.Tensor:
+        """Region ids with obstacles (and the dummy slot) sent to one overflow slot, max_regions."""
+        return torch.where(region >= 0, region, torch.full_like(region, self.max_regions))
+
     def region_expected_targets(self) -> torch.Tensor:
         """(B, max_regions) expected mines per finest region: the sum of p over its cells."""
         out = torch.zeros(self.B, self.max_regions + 1, device=self.device)
-        reg = torch.where(self.region >= 0, self.region, torch.full_like(self.region, self.max_regions))
-        out.scatter_add_(1, reg, self.belief)
+        out.scatter_add_(1, self.region_slot, self.belief)
         return out[:, : self.max_regions]
 
     def observe(self) -> dict[str, torch.Tensor]:
@@ -457,8 +465,7 @@ class SearchCore:
         selves = torch.stack([self._agent_maps(eye[a]) for a in range(A)], 1)[:, :, None]
         shared = torch.stack([pooled[:, 0], pooled[:, 1], drones, humans], 1)[:, None].expand(B, A, 4, g, g)
         per_region = self.region_expected_targets()
-        painted = torch.gather(torch.cat([per_region, torch.zeros(B, 1, device=self.device)], 1), 1,
-                               torch.where(self.region >= 0, self.region, torch.full_like(self.region, self.max_regions)))
+        painted = torch.gather(torch.cat([per_region, torch.zeros(B, 1, device=self.device)], 1), 1, self.region_slot)
         regional = self._pool(self.grid_view(painted)[:, None])
         regional = torch.cat([regional, pooled[:, 1:2]], 1)[:, None].expand(B, A, 2, g, g)
         open_mines = torch.zeros(B, self.HW + 1, device=self.device)
@@ -468,8 +475,8 @@ class SearchCore:
         state = torch.cat([pooled[:, :2], drones[:, None], humans[:, None],
                            self._pool(self.grid_view(open_mines)[:, None]), pooled[:, 2:3], time_left], 1)
         return {
-            "global": torch.cat([shared, selves], 2),
-            "regional": torch.cat([regional, selves], 2),
+            "global": _stack_channels(shared, selves),
+            "regional": _stack_channels(regional, selves),
             "window": self._windows(),
             "action_mask": self.action_mask(),
             "state": state,
@@ -503,6 +510,15 @@ class SearchCore:
     def entropy(self) -> torch.Tensor:
         """(B,) total belief entropy in nats."""
         return bel.binary_entropy(self.belief[:, : self.HW]).sum(1)
+
+
+def _stack_channels(shared: torch.Tensor, own: torch.Tensor) -> torch.Tensor:
+    """cat([shared, own], dim=2) for an expanded ``shared``: one allocation, two broadcast copies."""
+    b, a, c, h, w = shared.shape
+    out = torch.empty(b, a, c + own.shape[2], h, w, dtype=shared.dtype, device=shared.device)
+    out[:, :, :c] = shared
+    out[:, :, c:] = own
+    return out
 
 
 def sample_legal_actions(mask: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
