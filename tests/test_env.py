@@ -289,3 +289,21 @@ def test_a_pool_of_maps_gives_each_env_its_own_world():
         for r, c in core.pos[b, humans].tolist():
             assert world.grid.free[r, c]
         assert planner_view(core, b).world is world
+
+
+def test_global_view_is_the_block_average_of_the_belief():
+    from tests.conftest import make_world
+    import torch.nn.functional as F
+
+    for shape in ((32, 64), (20, 33)):  # the fast divisible path and the adaptive fallback
+        world = make_world(*shape, seed=1)
+        core = make_core(short_config(), 2, worlds=[world])
+        core.reset(seed=0)
+        run(core, 3)
+        g = core.config.observation.global_size
+        obs = core.observe()
+        ref = F.adaptive_avg_pool2d(core.grid_view(core.belief)[:, None], (g, g))[:, 0]
+        for a in range(core.A):
+            assert torch.allclose(obs["global"][:, a, 0], ref, atol=1e-6)
+        # The self channel marks exactly one pooled cell per agent.
+        assert torch.equal(obs["global"][:, :, 4].sum((-1, -2)), torch.ones(2, core.A))
