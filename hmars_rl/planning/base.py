@@ -148,3 +148,19 @@ def can_defuse_now(view: PlannerView, agent: int, env_config: EnvConfig) -> Opti
         if ((cell - pos) ** 2).sum() <= r * r + 1e-9:
             return int(cell[0]), int(cell[1])
     return None
+
+
+def per_world_cache(build: Callable[[Any], Any]) -> Callable[[Any], Any]:
+    """``build(world)`` computed once per world and kept while the world lives (weakly keyed)."""
+    import weakref
+
+    cache: "weakref.WeakKeyDictionary[Any, Any]" = weakref.WeakKeyDictionary()
+
+    def get(world: Any) -> Any:
+        value = cache.get(world)
+        if value is None:
+            value = cache[world] = build(world)
+        return value
+
+    get.__doc__ = f"The cached ``{getattr(build, '__name__', 'value')}`` of a world."
+    return get

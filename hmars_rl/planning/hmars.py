@@ -68,7 +68,7 @@ from scipy.sparse.csgraph import breadth_first_order, dijkstra
 from hmars_rl.envs.config import EnvConfig, GroupConfig
 from hmars_rl.envs.view import PlannerView
 from hmars_rl.errors import ConfigError
-from hmars_rl.planning.base import Alternative, Decision, Planner, register
+from hmars_rl.planning.base import Alternative, Decision, Planner, per_world_cache, register
 from hmars_rl.planning.mars import (
     Claims,
     WorldTables,
@@ -196,14 +196,8 @@ class HierarchyTables:
         return chain[::-1]
 
 
-_HTABLES: "weakref.WeakKeyDictionary[World, HierarchyTables]" = weakref.WeakKeyDictionary()
-
-
-def hierarchy_tables(world: World) -> HierarchyTables:
-    t = _HTABLES.get(world)
-    if t is None:
-        t = _HTABLES[world] = HierarchyTables(world)
-    return t
+#: The cached :class:`HierarchyTables` of a world.
+hierarchy_tables = per_world_cache(HierarchyTables)
 
 
 def _density(group: str, p: np.ndarray, cfg: GroupConfig) -> np.ndarray:

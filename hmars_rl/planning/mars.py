@@ -61,7 +61,6 @@ The helpers below (claims, entry cells, alternatives) are shared with
 from __future__ import annotations
 
 import math
-import weakref
 from typing import Any, Optional
 
 import numpy as np
@@ -69,7 +68,8 @@ import numpy as np
 from hmars_rl.envs.config import EnvConfig, GroupConfig
 from hmars_rl.envs.view import PlannerView
 from hmars_rl.errors import ConfigError, MapError
-from hmars_rl.planning.base import Alternative, Decision, Planner, can_defuse_now, defuse_action, path_action, register
+from hmars_rl.planning.base import (Alternative, Decision, Planner, can_defuse_now, defuse_action, path_action,
+                                    per_world_cache, register)
 from hmars_rl.planning.rewards import group_reward
 from hmars_rl.planning.valueiter import greedy_path, neighbour_table, value_iteration
 from hmars_rl.world import World
@@ -97,15 +97,8 @@ class WorldTables:
         self.flat = (grid.cells[:, 0] * grid.width + grid.cells[:, 1]).astype(np.int64)
 
 
-_TABLES: "weakref.WeakKeyDictionary[World, WorldTables]" = weakref.WeakKeyDictionary()
-
-
-def world_tables(world: World) -> WorldTables:
-    """The cached :class:`WorldTables` of ``world``."""
-    tables = _TABLES.get(world)
-    if tables is None:
-        tables = _TABLES[world] = WorldTables(world)
-    return tables
+#: The cached :class:`WorldTables` of a world.
+world_tables = per_world_cache(WorldTables)
 
 
 def group_config(env_config: EnvConfig, group: str) -> GroupConfig:
