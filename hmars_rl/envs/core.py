@@ -7,7 +7,7 @@ humans. Cells are addressed by their flat index ``row * W + col``; every per-cel
 extra *dummy* slot at index ``H * W`` that off-map lookups point to (never free, never a mine),
 so footprints near the border need no special case.
 
-The PettingZoo, TorchRL and planner faces (``hmars_rl.envs.faces``) all wrap this one core.
+The PettingZoo, TorchRL and planner faces (``pettingzoo_env``, ``torchrl_env``, ``view``) all wrap this one core.
 """
 
 from __future__ import annotations
