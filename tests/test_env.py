@@ -251,10 +251,9 @@ def test_planner_view_shares_memory_and_hides_mines(small_world):
     view = planner_view(core, 2)
     assert np.shares_memory(view.belief, core.belief.numpy())
     assert view.belief.shape == small_world.grid.shape
-    before = view.positions.copy()
     run(core, 5)
+    assert np.shares_memory(view.positions, core.pos.numpy())
     assert np.array_equal(view.positions, core.pos[2].numpy())  # updated in place, no copy
-    assert not np.array_equal(before, view.positions) or True
     assert np.array_equal(view.belief, core.grid_view(core.belief)[2].numpy())
     assert not hasattr(view, "target") and not hasattr(view, "mines")
     with pytest.raises(IndexError):
@@ -307,3 +306,21 @@ def test_global_view_is_the_block_average_of_the_belief():
             assert torch.allclose(obs["global"][:, a, 0], ref, atol=1e-6)
         # The self channel marks exactly one pooled cell per agent.
         assert torch.equal(obs["global"][:, :, 4].sum((-1, -2)), torch.ones(2, core.A))
+
+
+def test_follower_human_follows_a_defuse_guidance_and_ignores_other_mines(small_world):
+    """A compliant human does what the guidance says, even beside a mine it was not sent to."""
+    from hmars_rl.envs.humans import FollowerHuman
+    from hmars_rl.planning.base import Decision
+
+    cfg = short_config()
+    cfg.targets = dataclasses.replace(cfg.targets, n_targets=1)
+    core = make_core(cfg, 1, worlds=[small_world])
+    core.reset(seed=0)
+    place_one_mine_next_to_humans(core, small_world)
+    core.step(torch.zeros(1, core.A, dtype=torch.long))  # confirms the mine
+    view = planner_view(core, 0)
+    human = list(range(*core.group_slices["humans"].indices(core.A)))[0]
+    go_north = Decision(view.agent_names[human], "humans", 1, 3, None, None, np.zeros((1, 2), dtype=np.int64), 0.0)
+    assert FollowerHuman(1.0).act(view, human, go_north, cfg) == 1
+    assert FollowerHuman(0.0).act(view, human, go_north, cfg) == core.defuse_action  # on its own: defuse

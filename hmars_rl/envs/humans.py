@@ -19,11 +19,11 @@ from hmars_rl.world.grid import MOVES, n_moves, step_is_legal
 
 @dataclasses.dataclass
 class FollowerHuman:
-    """Follows the prescriptive guidance with probability ``compliance``.
+    """Follows the prescriptive guidance (defusing included) with probability ``compliance``.
 
-    Otherwise it moves greedily on what it sees: to the legal neighbouring cell (or stays) whose
-    confirm footprint holds the most belief, ties broken at random. A human standing within
-    defusing range of a confirmed mine always defuses (the task's rule, not guidance).
+    Otherwise it acts on its own: it defuses when a confirmed mine is within range, else moves
+    greedily on what it sees: to the legal neighbouring cell (or stays) whose confirm
+    footprint holds the most belief, ties broken at random.
 
     :param compliance: probability of taking the recommended action at a step.
     :param seed: seed of the model's own generator.
@@ -41,10 +41,12 @@ class FollowerHuman:
 
     def act(self, view: PlannerView, agent: int, decision: Optional[Decision], env_config: EnvConfig) -> int:
         """The action human ``agent`` takes this step."""
+        if decision is not None and self.rng.random() < self.compliance:
+            # The guidance already says when to defuse (with dyadic defusing, which mine the
+            # pair works on); overriding it here would strand a human at the wrong mine.
+            return int(decision.action)
         if can_defuse_now(view, agent, env_config) is not None:
             return defuse_action(env_config)
-        if decision is not None and self.rng.random() < self.compliance:
-            return int(decision.action)
         return self.greedy_move(view, agent, env_config)
 
     def greedy_move(self, view: PlannerView, agent: int, env_config: EnvConfig) -> int:

@@ -36,7 +36,6 @@ DEFAULT_MAPS = ("grid9x5", "random32", "random100", "city200") + STREET_256 + ST
 
 def make_bench_world(name: str, maps_dir: Optional[str] = None) -> World:
     """The worlds of the benchmark: the paper's 45-state game, procedural maps, street maps."""
-    import numpy as np
     from hmars_rl.world.grid import GridMap
 
     n_regions = None
@@ -64,8 +63,6 @@ def run_planner_benchmark(*, maps: Sequence[str] = DEFAULT_MAPS, planners: Seque
     """Run the benchmark; rows of median/p95 seconds per (map, planner)."""
     import hmars_rl.planning.registry  # noqa: F401
 
-    cfg = EnvConfig()
-    cfg.targets.n_targets = 8
     rows, capped = [], {}
     for name in tqdm(maps, desc="maps", disable=not progress):
         world = make_bench_world(name, maps_dir)
