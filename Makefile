@@ -16,7 +16,8 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -q --upgrade pip
 	# torch first and exactly: the CPU wheel on this disk, not a CUDA build from the index.
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[dev]'
+	# ray: the tests start a local Ray cluster (train.collector.backend: ray).
+	$(BIN)/pip install -q -e '.[dev,ray]'
 	touch $(STAMP)
 
 test: $(STAMP)

@@ -1,27 +1,38 @@
-"""Training throughput of MAPPO end to end (rollout + update), env-steps per second.
+"""Training throughput of MAPPO end to end (rollout + update), env-steps per second, per collector backend.
 
 An env-step is one step of one environment (all its agents act). Measured on the default
 config's team and maps, from a freshly initialised team (imitation skipped: its cost is the
-teacher's, reported by ``hmars train`` as ``timers/teacher_s``). Prints and writes JSON:
+teacher's, reported by ``hmars train`` as ``timers/teacher_s``), for each backend layout
+given (``backend:collectors:sync|async``). The first iteration of each is a warm-up (lazy
+tables, worker start-up) and is not timed. Prints and writes JSON:
 
-    .venv/bin/python benchmarks/bench_train.py --iterations 6 --json docs/bench_train.json
+    .venv/bin/python benchmarks/bench_train.py --iterations 6 \\
+        --layouts direct:1:sync process:2:sync process:2:async ray:2:sync ray:2:async --json docs/bench_train.json
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 
 import torch
 
 
+def parse_layout(text: str) -> tuple[str, int, bool]:
+    backend, n, mode = text.split(":")
+    if mode not in ("sync", "async"):
+        raise SystemExit(f"layout {text!r}: the third part must be sync or async")
+    return backend, int(n), mode == "sync"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--config", default=None)
     ap.add_argument("--iterations", type=int, default=6)
-    ap.add_argument("--envs", type=int, nargs="+", default=None, help="rollout batch sizes to compare")
+    ap.add_argument("--layouts", nargs="+", default=["direct:1:sync"], help="backend:collectors:sync|async")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
 
@@ -29,6 +40,8 @@ def main() -> None:
     from hmars_rl.envs.factory import make_worlds
     from hmars_rl.experiment import load_config
     from hmars_rl.policies.team import TeamSpec
+    from hmars_rl.trainers.collectors import Collectors
+    from hmars_rl.trainers.config import CollectorConfig
     from hmars_rl.trainers.mappo import MAPPOTrainer
     from hmars_rl.trainers.train import build_policy
 
@@ -36,28 +49,36 @@ def main() -> None:
     torch.set_num_threads(exp.train.threads)
     torch.set_flush_denormal(True)
     worlds = make_worlds(exp.env, exp.train.train_maps)
+    ppo = exp.train.ppo
+    ppo.critic_warmup_iterations = 0  # time the full update from the first iteration
     rows = []
-    for envs in args.envs or [exp.train.ppo.envs]:
-        ppo = exp.train.ppo
-        ppo.envs, ppo.critic_warmup_iterations = envs, 0
-        core = SearchCore(exp.env, worlds, envs)
-        trainer = MAPPOTrainer(build_policy(TeamSpec.of(core), exp.train.policy, 0), core, ppo, 0)
+    for layout in args.layouts:
+        backend, n, sync = parse_layout(layout)
+        core = SearchCore(exp.env, worlds, ppo.envs)
+        policy = build_policy(TeamSpec.of(core), exp.train.policy, 0)
+        col = Collectors(CollectorConfig(backend=backend, num_collectors=n, sync=sync), exp.env, exp.train.train_maps,
+                         policy, core, ppo.rollout_steps, 0)
+        trainer = MAPPOTrainer(policy, core, ppo, 0, col)
         logs: dict = {}
         sps, roll, upd = [], [], []
-        for it in range(args.iterations):
-            out = trainer.iterate(it, lambda k, v, i: logs.__setitem__(k, v))
-            if it == 0:
-                continue  # warm-up: allocations, lazy tables
-            sps.append(out["sps"])
-            roll.append(logs["timers/rollout_s"])
-            upd.append(logs["timers/update_s"])
-        frames = envs * ppo.rollout_steps
-        rows.append({"envs": envs, "rollout_steps": ppo.rollout_steps, "epochs": ppo.epochs,
-                     "env_steps_per_iteration": frames, "sps_median": statistics.median(sps),
-                     "rollout_s_median": statistics.median(roll), "update_s_median": statistics.median(upd),
-                     "rollout_sps_median": frames / statistics.median(roll), "iterations_timed": len(sps)})
-        print(json.dumps(rows[-1]))
-    result = {"benchmark": "MAPPO training throughput, env-steps/s end to end", "threads": exp.train.threads,
+        try:
+            for it in range(args.iterations):
+                out = trainer.iterate(it, lambda k, v, i: logs.__setitem__(k, v))
+                if it == 0:
+                    continue
+                sps.append(out["sps"])
+                roll.append(logs["timers/rollout_s"])
+                upd.append(logs["timers/update_s"])
+        finally:
+            col.close()
+        frames = ppo.envs * ppo.rollout_steps
+        rows.append({"layout": layout, "backend": backend, "collectors": n, "sync": sync, "envs": ppo.envs,
+                     "rollout_steps": ppo.rollout_steps, "epochs": ppo.epochs, "env_steps_per_iteration": frames,
+                     "sps_median": statistics.median(sps), "rollout_wait_s_median": statistics.median(roll),
+                     "update_s_median": statistics.median(upd), "iterations_timed": len(sps)})
+        print(json.dumps(rows[-1]), flush=True)
+    result = {"benchmark": "MAPPO training throughput, env-steps/s end to end, per collector backend",
+              "threads": exp.train.threads, "cpus": os.cpu_count(), "loadavg_1min_at_end": os.getloadavg()[0],
               "rows": rows, "when": time.strftime("%Y-%m-%d %H:%M")}
     if args.json:
         with open(args.json, "w") as f:

@@ -65,8 +65,8 @@ demo:
   policy: random
   out: out/demo
 train:
-  name: default
-  runs_dir: runs
+  name: big
+  runs_dir: /tmp/exp/runs
   train_maps: 32
   seed: 0
   threads: 2
@@ -78,13 +78,13 @@ train:
     critic_hidden: 128
     option_timeout: 4
   teacher:
-    envs: 16
+    envs: 48
     steps: 300
     region_every: 2
     bc_epochs: 8
-    dagger_rounds: 1
+    dagger_rounds: 3
     dagger_beta: 0.5
-    dagger_epochs: 3
+    dagger_epochs: 4
     batch_size: 256
     lr: 0.001
     workers: 2
@@ -106,6 +106,12 @@ train:
     critic_warmup_iterations: 3
     train_levels: both
     region_samples: 512
+  collector:
+    backend: direct
+    num_collectors: 1
+    sync: true
+    ray_address: ''
+    ray_cpus_per_collector: 1.0
   eval:
     maps: 50
     steps: 300
@@ -130,3 +136,47 @@ guidance:
   arrow_cells: 4
   max_heatmap_items: 4096
   value_digits: 4
+study:
+  dyads: 30
+  conditions:
+  - 1
+  - 2
+  - 3
+  map: Boston_0_256
+  steps: 450
+  planner: hmars
+  seed: 0
+  workers: 2
+  participant:
+    compliance:
+    - 0.6
+    - 0.9
+    rationality:
+    - 4.0
+    - 12.0
+    distance_scale_cells: 40.0
+    arrow_trust: 0.2
+    hold_steps: 15
+    near_cells: 2.0
+  confederate:
+    compliance: 1.0
+    sight_cells: 5.0
+  switching:
+    min_dwell_s: 60.0
+    max_dwell_s: null
+    after_defuse_s: 10.0
+    transit: both
+    balance: time
+    margin_s: 0.0
+    margin_windows: 0
+    first: alternate
+  granger:
+    window_s: 60.0
+    step_s: 20.0
+    max_lag: 3
+    ic: bic
+    alpha: 0.05
+    velocity: axis0
+  axes: true
+  heatmap_window_share: 0.5
+  test: wilcoxon

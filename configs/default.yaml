@@ -74,13 +74,13 @@ train:                      # `make train`: imitation of tabular H-MARS, then MA
     critic_hidden: 128
     option_timeout: 4       # a region option ends on arrival or after 4 steps
   teacher:
-    envs: 16
+    envs: 48
     steps: 300
     region_every: 2
     bc_epochs: 8
-    dagger_rounds: 1
+    dagger_rounds: 3         # the learner's whole team drives, the teacher labels what it visits
     dagger_beta: 0.5
-    dagger_epochs: 3
+    dagger_epochs: 4
     batch_size: 256
     lr: 0.001
     workers: 2
@@ -102,6 +102,12 @@ train:                      # `make train`: imitation of tabular H-MARS, then MA
     critic_warmup_iterations: 3
     train_levels: both
     region_samples: 512
+  collector:                # where rollouts are collected (docs/SCALING.md); direct is fastest on 2 cores
+    backend: direct         # direct | process | ray
+    num_collectors: 1
+    sync: true
+    ray_address: ""         # "" starts a local Ray instance; "auto" joins a running cluster
+    ray_cpus_per_collector: 1.0
   eval:
     maps: 50                # held-out maps, seeds 100000.. (never trained on)
     steps: 300

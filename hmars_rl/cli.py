@@ -12,9 +12,9 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, Optional, Sequence
+from typing import Any, Optional, Sequence
 
-from hmars_rl.errors import HmarsError
+from hmars_rl.errors import ConfigError, HmarsError
 
 
 def write_json(path: Optional[str], payload: Any) -> None:
@@ -187,8 +187,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from hmars_rl.experiment import load_config
-    from hmars_rl.trainers.train import train_and_evaluate
+    from hmars_rl.config import from_dict, to_dict
+    from hmars_rl.experiment import ExperimentConfig, load_config
+    from hmars_rl.trainers.train import train_and_evaluate, train_seeds
 
     exp = load_config(args.config)
     if args.name:
@@ -197,17 +198,30 @@ def cmd_train(args: argparse.Namespace) -> int:
         exp.train.ppo.iterations = args.iterations
     if args.eval_maps is not None:
         exp.train.eval.maps = args.eval_maps
-    result = train_and_evaluate(exp, resume=args.resume, progress=not args.quiet)
+    if args.backend is not None:
+        exp.train.collector.backend = args.backend
+    if args.collectors is not None:
+        exp.train.collector.num_collectors = args.collectors
+    exp = from_dict(ExperimentConfig, to_dict(exp))  # the overrides are validated like the file
+    if args.seeds is not None:
+        result = train_seeds(exp, args.seeds, resume=args.resume, progress=not args.quiet)
+    else:
+        result = train_and_evaluate(exp, resume=args.resume, progress=not args.quiet)
     write_json(args.json, result)
     return 0
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from hmars_rl.evaluation.evaluate import evaluate, format_table
+    from hmars_rl.evaluation.evaluate import evaluate, format_seeds_table, format_table
     from hmars_rl.experiment import load_config
     from hmars_rl.trainers.train import env_of_checkpoint
 
-    env = env_of_checkpoint(args.checkpoint)
+    envs = [env_of_checkpoint(c) for c in args.checkpoint]
+    for c, e in zip(args.checkpoint[1:], envs[1:]):
+        if e != envs[0]:
+            raise ConfigError(f"{c}: trained on another env config than {args.checkpoint[0]}; "
+                              "seeds are aggregated only over runs of one config")
+    env = envs[0]
     if args.maps_dir:
         env.map = dataclasses.replace(env.map, maps_dir=args.maps_dir)
     ev = load_config(args.config).train.eval if args.config else None
@@ -215,7 +229,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     report = evaluate(env, args.checkpoint, maps=args.map, n_maps=args.episodes, steps=steps,
                       heldout_seed=ev.heldout_seed if ev else 100000, workers=args.workers, greedy=args.greedy,
                       planners=args.planners, progress=not args.quiet)
-    print(format_table(report["summary"]))
+    if report["summary"]:
+        print(format_table(report["summary"]))
+    if "across_seeds" in report:
+        print(format_seeds_table(report["per_seed"], report["across_seeds"]))
     write_json(args.json, report)
     return 0
 
@@ -229,18 +246,34 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _seed_list(text: str) -> list[int]:
+    try:
+        seeds = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers such as 0,1,2, got {text!r}") from None
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"expected distinct seeds such as 0,1,2, got {text!r}")
+    return seeds
+
+
 def _add_learning_parsers(sub) -> None:
     p = sub.add_parser("train", help="imitate tabular H-MARS, then MAPPO; ends with the held-out eval table")
     p.add_argument("--name", default=None, help="run name (default: train.name of the config)")
     p.add_argument("--iterations", type=int, default=None, help="MAPPO iterations (default: train.ppo.iterations)")
     p.add_argument("--eval-maps", type=int, default=None, help="held-out maps of the final evaluation")
     p.add_argument("--resume", action="store_true", help="continue runs/<name>/ from its newest readable checkpoint")
+    p.add_argument("--seeds", type=_seed_list, default=None, metavar="0,1,2",
+                   help="one run per seed (runs/<name>_seed<k>/; in parallel on Ray), evaluated across seeds")
+    p.add_argument("--backend", choices=["direct", "process", "ray"], default=None,
+                   help="where rollouts are collected (default: train.collector.backend)")
+    p.add_argument("--collectors", type=int, default=None, help="collector workers (default: train.collector.num_collectors)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     _common(p)
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("eval", help="a checkpoint against the tabular teacher and the oracle")
-    p.add_argument("checkpoint", help="a ckpt_*.pt file written by hmars train")
+    p.add_argument("checkpoint", nargs="+",
+                   help="a ckpt_*.pt file written by hmars train; several (one per seed) are aggregated across seeds")
     p.add_argument("--map", nargs="+", default=None,
                    help="named maps (default: held-out procedural maps like the training ones)")
     p.add_argument("--episodes", type=int, default=50, help="episodes (maps, or seeds per named map)")

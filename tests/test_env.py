@@ -236,13 +236,28 @@ def test_observation_shapes_and_regional_mass(small_world):
     obs = core.observe()
     g, k = core.config.observation.global_size, core.window_size
     assert obs["global"].shape == (2, core.A, 5, g, g)
-    assert obs["regional"].shape == (2, core.A, 3, g, g)
+    assert obs["regional"].shape == (2, core.A, 4, g, g)
     assert obs["window"].shape == (2, core.A, 6, k, k)
     assert obs["state"].shape == (2, 7, g, g)
     per_region = core.region_expected_targets()
     assert torch.allclose(per_region.sum(1), core.belief[:, : core.HW].sum(1), atol=1e-3)
     ref = small_world.finest.expected_targets(core.belief[0, : core.HW].numpy()[small_world.grid.free.reshape(-1)])
     assert np.allclose(per_region[0].numpy(), ref, atol=1e-5)
+
+
+def test_region_mean_entropy_matches_a_loop_over_regions(small_world):
+    from scipy.stats import entropy
+
+    core = make_core(short_config(), 2, worlds=[small_world])
+    core.reset(seed=0)
+    run(core, 6)  # readings make the belief uneven
+    got = core.region_mean_entropy()
+    p = core.belief[1, : core.HW].numpy()[small_world.grid.free.reshape(-1)]
+    region = small_world.finest.region_of_cell
+    for k in range(small_world.finest.n_regions):
+        cells = p[region == k]
+        want = np.mean([entropy([q, 1 - q], base=2) for q in cells])
+        assert float(got[1, k]) == pytest.approx(want, abs=1e-5), k
 
 
 def test_planner_view_shares_memory_and_hides_mines(small_world):

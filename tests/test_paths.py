@@ -15,6 +15,7 @@ from hmars_rl.world.grid import GridMap
 from hmars_rl.world.maps import load_map, parse_movingai
 from hmars_rl.world.paths import (
     _bfs_distances,
+    descend,
     distance_field,
     distance_grid,
     load_scenarios,
@@ -205,6 +206,25 @@ def test_shortest_path_on_a_real_map_by_row_col(boston8: GridMap) -> None:
     path = shortest_path(boston8, start, goal)
     assert path_length(boston8, path) == pytest.approx(distance_field(boston8, 5)[boston8.n_free - 5])
     assert shortest_path(boston8, start, start).tolist() == [list(start)]
+
+
+def test_descending_a_region_field_is_a_shortest_path_to_the_region(boston8: GridMap) -> None:
+    rng = np.random.default_rng(2)
+    region = rng.choice(boston8.n_free, 40, replace=False)  # any source set: here 40 scattered cells
+    field = distance_field(boston8, region)
+    for start in rng.choice(boston8.n_free, 10, replace=False):
+        path = descend(boston8, field, int(start))
+        end = boston8.index_of(*path[-1])
+        assert end in set(region.tolist()) and tuple(path[0]) == tuple(boston8.cells[start])
+        # As long as the best Dijkstra path from the start to any cell of the region.
+        assert path_length(boston8, path) == pytest.approx(distance_field(boston8, int(start))[region].min(), abs=1e-9)
+
+
+def test_descend_refuses_an_unreachable_start(boston8: GridMap) -> None:
+    field = np.full(boston8.n_free, np.inf)
+    field[0] = 0
+    with pytest.raises(MapError, match="no source is reachable"):
+        descend(boston8, field, 5)
 
 
 def test_shortest_path_errors() -> None:

@@ -59,7 +59,7 @@ def test_pool_by_world_equals_per_sample_products():
 def test_region_policy_works_for_any_map_size_and_region_count():
     net = RegionPolicy()
     for g, r in ((16, 7), (32, 40)):
-        out = net(torch.rand(2, 8, g, g), torch.rand(r, g * g), torch.ones(2, r))
+        out = net(torch.rand(2, 9, g, g), torch.rand(r, g * g), torch.ones(2, r))
         assert out.shape == (2, r)
 
 
@@ -83,7 +83,7 @@ def test_masked_logits_get_zero_probability():
     net = RegionPolicy()
     mask = torch.tensor([[1.0, 0.0, 1.0, 0.0]])
     with torch.no_grad():
-        out = net(torch.rand(1, 8, 16, 16), torch.rand(4, 256), mask)
+        out = net(torch.rand(1, 9, 16, 16), torch.rand(4, 256), mask)
     assert float(out[0, 1]) == MASKED_LOGIT and float(torch.softmax(out, -1)[0, 1]) == 0.0
 
 
@@ -128,3 +128,30 @@ def test_options_end_on_arrival_and_timeout(small_world):
     core.pos[0, 0] = torch.tensor(small_world.grid.cells[np.flatnonzero(small_world.finest.region_of_cell == int(other[0, 0]))[0]])
     due = opts.due()
     assert bool(due[0, 0]) and not bool(due[0, 1:].any())  # arrival ends agent 0's option only
+
+
+def test_learned_planner_paths_lead_into_the_goal_region(small_world):
+    from hmars_rl.envs.view import planner_view
+    from hmars_rl.policies.planner import LearnedPlanner
+    from hmars_rl.world.paths import path_length
+
+    core = make_core(small_world, batch=1)
+    policy = build_policy(TeamSpec.of(core), PolicyConfig(), 3)
+    planner = LearnedPlanner(core.config, policy=policy, greedy=False, seed=1).attach(core)
+    core.reset(seed=2)
+    region_of = small_world.finest.region_of_cell
+    phase2 = 0
+    for _ in range(12):
+        mask = core.action_mask()[0]
+        decisions = planner.plan(planner_view(core, 0))
+        for a, name in enumerate(core.agent_names):
+            d = decisions[name]
+            assert bool(mask[a, d.action])
+            assert tuple(d.path[0]) == tuple(core.pos[0, a].tolist())
+            if d.phase == 2 and small_world.grid.free[tuple(d.path[0])]:  # (a drone over a roof has no ground path)
+                phase2 += 1
+                end = small_world.grid.index_of(*d.path[-1])
+                assert region_of[end] == d.target_region
+                path_length(small_world.grid, d.path)  # raises on a step that is not a legal move
+        core.step(torch.tensor([[decisions[n].action for n in core.agent_names]]))
+    assert phase2 > 0  # the check above ran

@@ -77,9 +77,11 @@ def test_truncated_or_corrupt_checkpoints_are_refused_and_skipped(tmp_path):
 
 
 def test_checkpoint_of_another_format_is_refused(tmp_path):
+    from hmars_rl.trainers.checkpoint import FORMAT
+
     path = save_checkpoint(tmp_path / "ckpt_1.pt", {"x": 1})
-    with pytest.raises(CheckpointError, match="format 1, this hmars_rl reads format 2"):
-        load_checkpoint(path, expect_format=2)
+    with pytest.raises(CheckpointError, match=f"format {FORMAT}, this hmars_rl reads format {FORMAT + 1}"):
+        load_checkpoint(path, expect_format=FORMAT + 1)
     with pytest.raises(CheckpointError, match="not a team checkpoint"):
         load_policy(path)
 
@@ -95,3 +97,13 @@ def test_resume_with_another_env_config_is_refused(straight, tmp_path):
 def test_inconsistent_batch_sizes_name_both_values():
     with pytest.raises(ConfigError, match="minibatch_size: 4096 exceeds.*envs 2 x rollout_steps 8"):
         from_dict(ExperimentConfig, {"train": {"ppo": {"envs": 2, "rollout_steps": 8, "minibatch_size": 4096}}})
+
+
+def test_shipped_copy_keeps_the_team_and_drops_the_trainer(straight, tmp_path):
+    from hmars_rl.trainers.checkpoint import ship
+
+    path = ship(straight["checkpoint"], tmp_path / "team.pt")
+    payload = load_checkpoint(path)
+    assert "trainer" not in payload and "trainer" in load_checkpoint(straight["checkpoint"])
+    for k, v in load_policy(path).state_dict().items():
+        assert torch.equal(v, payload["policy"][k])

@@ -13,6 +13,7 @@ The PettingZoo, TorchRL and planner faces (``pettingzoo_env``, ``torchrl_env``, 
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Optional, Sequence
 
 import numpy as np
@@ -103,7 +104,7 @@ class SearchCore:
     """
 
     #: Channels of each observation (see :meth:`observe`); the faces' specs read these.
-    GLOBAL_CHANNELS, REGIONAL_CHANNELS, WINDOW_CHANNELS, STATE_CHANNELS = 5, 3, 6, 7
+    GLOBAL_CHANNELS, REGIONAL_CHANNELS, WINDOW_CHANNELS, STATE_CHANNELS = 5, 4, 6, 7
 
     def __init__(self, config: EnvConfig, worlds: Sequence[World], batch_size: int = 1,
                  device: str | torch.device = "cpu"):
@@ -180,18 +181,16 @@ class SearchCore:
         """(n_worlds * max_regions + 1, HW + 1) path distance of every cell to each finest region.
 
         Row ``world * max_regions + region``; the last row (no goal) and obstacles, the dummy
-        slot and padding regions are ``inf``. Built on first use: one multi-source Dijkstra
-        per region (about 0.1 s for a 64x64 map, 2 s for a 256x256 one).
+        slot and padding regions are ``inf``. Built on first use from each world's
+        :attr:`~hmars_rl.world.World.region_distances` (computed once per world: about 0.1 s for
+        a 64x64 map, 2 s for a 256x256 one).
         """
         if self._goal_dist is None:
-            from hmars_rl.world.paths import distance_field
-
             table = np.full((len(self.worlds) * self.max_regions + 1, self.HW + 1), np.inf, dtype=np.float32)
             for wi, w in enumerate(self.worlds):
                 flat = w.grid.cells[:, 0] * self.W + w.grid.cells[:, 1]
-                reg = w.finest.region_of_cell
-                for k in range(w.finest.n_regions):
-                    table[wi * self.max_regions + k, flat] = distance_field(w.grid, np.flatnonzero(reg == k))
+                rows = wi * self.max_regions + np.arange(w.finest.n_regions)
+                table[rows[:, None], flat[None, :]] = w.region_distances
             self._goal_dist = torch.from_numpy(table).to(self.device)
         return self._goal_dist
 
@@ -487,15 +486,26 @@ class SearchCore:
 
     def region_expected_targets(self) -> torch.Tensor:
         """(B, max_regions) expected mines per finest region: the sum of p over its cells."""
+        return self._region_sums(self.belief)
+
+    def _region_sums(self, per_cell: torch.Tensor) -> torch.Tensor:
+        """(B, max_regions) sums over each finest region of a (B, HW + 1) per-cell table."""
         out = torch.zeros(self.B, self.max_regions + 1, device=self.device)
-        out.scatter_add_(1, self.region_slot, self.belief)
+        out.scatter_add_(1, self.region_slot, per_cell)
         return out[:, : self.max_regions]
+
+    def region_mean_entropy(self) -> torch.Tensor:
+        """(B, max_regions) mean binary entropy of the belief over each region's cells, in bits (0 to 1)."""
+        bits = bel.binary_entropy(self.belief) / math.log(2.0)
+        size = self._region_sums((self.region >= 0).float())
+        return self._region_sums(bits) / size.clamp_min(1.0)
 
     def observe(self) -> dict[str, torch.Tensor]:
         """The PMF-image observations of every agent and the critics' global state.
 
         - ``global`` (B, A, 5, G, G): belief, obstacles, drones, humans, self
-        - ``regional`` (B, A, 3, G, G): expected mines of each cell's region, obstacles, self
+        - ``regional`` (B, A, 4, G, G): expected mines of each cell's region, mean belief entropy
+          (bits per cell) of each cell's region, obstacles, self
         - ``window`` (B, A, 6, K, K): belief, obstacles/off-map, searched, teammates, goal region,
           progress toward the goal region (:meth:`_goal_progress`)
         - ``action_mask`` (B, A, n_actions) bool
@@ -517,17 +527,19 @@ class SearchCore:
         return self._agent_maps(self.is_drone), self._agent_maps(~self.is_drone)
 
     def observe_images(self, pooled: Optional[torch.Tensor] = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """``global`` (B, A, 5, G, G) and ``regional`` (B, A, 3, G, G): the region policy's input."""
+        """``global`` (B, A, 5, G, G) and ``regional`` (B, A, 4, G, G): the region policy's input."""
         B, A, g = self.B, self.A, self.config.observation.global_size
         pooled = self._pooled_maps() if pooled is None else pooled
         drones, humans = self._team_maps()
         eye = torch.eye(A, dtype=torch.bool, device=self.device)
         selves = torch.stack([self._agent_maps(eye[a]) for a in range(A)], 1)[:, :, None]
         shared = torch.stack([pooled[:, 0], pooled[:, 1], drones, humans], 1)[:, None].expand(B, A, 4, g, g)
-        per_region = self.region_expected_targets()
-        painted = torch.gather(torch.cat([per_region, torch.zeros(B, 1, device=self.device)], 1), 1, self.region_slot)
-        regional = self._pool(self.grid_view(painted)[:, None])
-        regional = torch.cat([regional, pooled[:, 1:2]], 1)[:, None].expand(B, A, 2, g, g)
+        per_region = torch.stack([self.region_expected_targets(), self.region_mean_entropy()], 1)  # (B, 2, R)
+        pad = torch.zeros(B, 2, 1, device=self.device)
+        slots = self.region_slot[:, None].expand(B, 2, -1)
+        painted = torch.gather(torch.cat([per_region, pad], 2), 2, slots)  # (B, 2, HW + 1)
+        regional = self._pool(torch.stack([self.grid_view(painted[:, 0]), self.grid_view(painted[:, 1])], 1))
+        regional = torch.cat([regional, pooled[:, 1:2]], 1)[:, None].expand(B, A, 3, g, g)
         return _stack_channels(shared, selves), _stack_channels(regional, selves)
 
     def observe_windows(self) -> tuple[torch.Tensor, torch.Tensor]:

@@ -72,11 +72,15 @@ def paired_ratio(num: Sequence[float], den: Sequence[float], *, seed: int = 0, n
     return {"ratio": float(a.sum() / b.sum()), "ci95": [float(np.percentile(boots, 2.5)), float(np.percentile(boots, 97.5))]}
 
 
-def evaluate(env_config: EnvConfig, checkpoint: str, *, maps: Optional[Sequence[str]] = None, n_maps: int = 50,
-             heldout_seed: int = 100000, steps: int = 300, planners: Sequence[str] = EVAL_PLANNERS, workers: int = 2,
-             greedy: bool = False, progress: bool = True) -> dict:
+def evaluate(env_config: EnvConfig, checkpoint: str | Sequence[str], *, maps: Optional[Sequence[str]] = None,
+             n_maps: int = 50, heldout_seed: int = 100000, steps: int = 300, planners: Sequence[str] = EVAL_PLANNERS,
+             workers: int = 2, greedy: bool = False, progress: bool = True) -> dict:
     """Evaluate ``checkpoint`` on named maps (``maps``, one episode each per seed 0..n_maps-1) or on
     ``n_maps`` held-out procedural maps (map seeds ``heldout_seed + i``, episode seed i).
+
+    Several checkpoints (the runs of ``hmars train --seeds``) each play the learned team on the
+    same episodes, the tabular planners play them once; the summary then also holds
+    ``across_seeds`` (:func:`summarise_seeds`).
 
     :param greedy: the learned team takes its most probable choices; by default it samples them
         (seeded by the episode seed): the argmax of a cloned policy can lock into a loop
@@ -85,14 +89,21 @@ def evaluate(env_config: EnvConfig, checkpoint: str, *, maps: Optional[Sequence[
     """
     from tqdm import tqdm
 
+    checkpoints = [checkpoint] if isinstance(checkpoint, str) else list(checkpoint)
+    runs = [(p, c) for p in planners for c in (checkpoints if p == "learned" else checkpoints[:1])]
     if maps:
-        jobs = [(env_config, m, 0, p, s, steps, checkpoint, greedy) for m in maps for s in range(n_maps) for p in planners]
+        episodes = [(env_config, m, 0, s) for m in maps for s in range(n_maps)]
     else:
         held = dataclasses.replace(env_config, map=dataclasses.replace(env_config.map, seed=heldout_seed))
-        jobs = [(held, None, i, p, i, steps, checkpoint, greedy) for i in range(n_maps) for p in planners]
+        episodes = [(held, None, i, i) for i in range(n_maps)]
+    jobs = [(env, m, off, p, s, steps, c, greedy) for env, m, off, s in episodes for p, c in runs]
     with cf.ProcessPoolExecutor(max_workers=workers) as pool:
-        episodes = list(tqdm(pool.map(_episode, jobs), total=len(jobs), desc="eval", disable=not progress))
-    return {"steps": steps, "episodes": episodes, "summary": summarise(episodes)}
+        played = list(tqdm(pool.map(_episode, jobs), total=len(jobs), desc="eval", disable=not progress))
+    for job, ep in zip(jobs, played):
+        ep["checkpoint"] = job[6] if job[3] == "learned" else None
+    if len(checkpoints) == 1:
+        return {"steps": steps, "episodes": played, "summary": summarise(played)}
+    return {"steps": steps, "episodes": played, **summarise_seeds(played, checkpoints)}
 
 
 def summarise(episodes: list[dict]) -> dict:
@@ -115,6 +126,39 @@ def summarise(episodes: list[dict]) -> dict:
                 out["learned"][f"{metric}_vs_{ref}"] = paired_ratio([by["learned"][k][metric] for k in keys],
                                                                     [by[ref][k][metric] for k in keys])
     return out
+
+
+def summarise_seeds(episodes: list[dict], checkpoints: Sequence[str]) -> dict:
+    """One summary per checkpoint (the tabular planners' episodes shared), then across seeds:
+    the mean of the per-seed figures and its 95% Student-t CI over seeds (n = len(checkpoints)).
+    ``summary`` keeps the tabular planners alone."""
+    refs = [e for e in episodes if e["planner"] != "learned"]
+    per_seed = {c: summarise([e for e in episodes if e.get("checkpoint") == c] + refs) for c in checkpoints}
+    across: dict = {"seeds": len(checkpoints)}
+    learned = [per_seed[c]["learned"] for c in checkpoints]
+    for metric in ("confirmed", "defused"):
+        m, lo, hi = mean_ci([row[metric]["mean"] for row in learned])
+        across[metric] = {"mean": m, "ci95": [lo, hi]}
+        for ref in ("hmars", "oracle"):
+            key = f"{metric}_vs_{ref}"
+            if key in learned[0]:
+                m, lo, hi = mean_ci([row[key]["ratio"] for row in learned])
+                across[key] = {"ratio": m, "ci95": [lo, hi]}
+    return {"summary": summarise(refs) if refs else {}, "per_seed": per_seed, "across_seeds": across}
+
+
+def format_seeds_table(per_seed: dict, across: dict) -> str:
+    """Learned team per seed and across seeds, as a Markdown table."""
+    ratio = "defused_vs_hmars" if "defused_vs_hmars" in across else None
+    lines = ["| run | confirmed | defused | defused / teacher |", "|---|---|---|---|"]
+    fmt = lambda v, key="mean": f"{v[key]:.2f} [{v['ci95'][0]:.2f}, {v['ci95'][1]:.2f}]"  # noqa: E731
+    for c, s in per_seed.items():
+        r = s["learned"]
+        lines.append(f"| {c} | {fmt(r['confirmed'])} | {fmt(r['defused'])} | "
+                     f"{fmt(r[ratio], 'ratio') if ratio else '-'} |")
+    lines.append(f"| **across {across['seeds']} seeds** | {fmt(across['confirmed'])} | {fmt(across['defused'])} | "
+                 f"{fmt(across[ratio], 'ratio') if ratio else '-'} |")
+    return "\n".join(lines)
 
 
 def format_table(summary: dict) -> str:

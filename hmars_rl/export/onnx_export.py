@@ -54,6 +54,8 @@ IMAGE_CHANNELS = (  # (name, observation it comes from, value range, meaning)
     ("self", "global", [0.0, 1.0], "1 on this agent's pixel, 0 elsewhere"),
     ("region_expected_mines", "regional", [0.0, None],
      "pixel mean over its cells of the sum of p over the cell's finest region (0 on obstacles)"),
+    ("region_entropy", "regional", [0.0, 1.0],
+     "pixel mean over its cells of the mean binary entropy of p, in bits, over the cell's finest region"),
     ("obstacles", "regional", [0.0, 1.0], "the same as image channel 1"),
     ("self", "regional", [0.0, 1.0], "the same as image channel 4"),
 )

@@ -31,8 +31,9 @@ class LearnedPlanner(Planner):
     :param checkpoint: a checkpoint written by ``hmars train`` (or ``policy``: a TeamPolicy).
     :param greedy: take the most probable region and action (default) instead of sampling.
     :param seed: seed of the sampling generator.
-    :param paths: compute the phase-2 path to the goal region (for guidance; two Dijkstra
-        searches per agent); without, ``path`` is the agent's cell and the next one.
+    :param paths: compute the phase-2 path to the goal region (for guidance: a walk down the
+        world's cached distance field of that region); without, ``path`` is the agent's cell
+        and the next one.
     """
 
     def __init__(self, env_config: EnvConfig, *, checkpoint: Optional[str] = None, policy: Any = None,
@@ -94,9 +95,6 @@ class LearnedPlanner(Planner):
         grid = view.world.grid
         if inside or goal < 0 or not grid.free[int(pos[0]), int(pos[1])]:
             return np.concatenate([here, step]) if action != 0 and action < len(MOVES) else here
-        from hmars_rl.world.paths import distance_field, shortest_path
+        from hmars_rl.world.paths import descend
 
-        cells = np.flatnonzero(view.world.finest.region_of_cell == goal)
-        start = int(grid.cell_index[int(pos[0]), int(pos[1])])
-        d = distance_field(grid, start)
-        return shortest_path(grid, start, int(cells[np.argmin(d[cells])]))
+        return descend(grid, view.world.region_distances[goal], (int(pos[0]), int(pos[1])))

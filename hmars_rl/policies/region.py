@@ -66,11 +66,11 @@ def self_distance(self_map: torch.Tensor) -> torch.Tensor:
 class RegionPolicy(nn.Module):
     """Pixel logits from the PMF images, pooled per region into a masked categorical.
 
-    :param in_channels: channels of the stacked ``global`` + ``regional`` images (5 + 3).
+    :param in_channels: channels of the stacked ``global`` + ``regional`` images (5 + 4).
     :param hidden: channels of the dilated convolutions.
     """
 
-    def __init__(self, in_channels: int = 8, hidden: int = 16):
+    def __init__(self, in_channels: int = 9, hidden: int = 16):
         super().__init__()
         # Half resolution first (dilated convolutions are slow on CPUs at full size), then
         # dilations 1, 2, 4: a receptive field of 31 pixels of the 32 x 32 image, back up by 2.

@@ -20,7 +20,8 @@ import torch
 
 from hmars_rl.errors import CheckpointError
 
-FORMAT = 1
+#: 2: the region policies read 9 image channels (the regional observation gained region entropy).
+FORMAT = 2
 
 
 def _versions() -> dict[str, str]:
@@ -101,3 +102,10 @@ def prune(folder: str | Path, keep: int) -> None:
     for path in checkpoint_files(folder)[:-keep]:
         path.unlink(missing_ok=True)
         path.with_name(path.name + ".sha256").unlink(missing_ok=True)
+
+
+def ship(src: str | Path, dst: str | Path) -> Path:
+    """A copy of checkpoint ``src`` for ``checkpoints/``: networks, spec, config, counters and versions,
+    without the trainer's state (optimiser, workers' simulators, generators), which only ``--resume`` needs."""
+    payload = load_checkpoint(src)
+    return save_checkpoint(dst, {k: v for k, v in payload.items() if k not in ("trainer", "versions")})

@@ -25,13 +25,13 @@ class PolicyConfig:
 class TeacherConfig:
     """Imitation of the tabular H-MARS teacher: behaviour cloning, then DAgger rounds."""
 
-    envs: int = fld(16, "environments per teacher rollout (one H-MARS replan per env and step)")
+    envs: int = fld(48, "environments per teacher rollout (one H-MARS replan per env and step)")
     steps: int = fld(300, "steps per teacher rollout (one episode at the default max_steps)")
     region_every: int = fld(2, "keep the region-level sample of one step in this many (images are large)")
     bc_epochs: int = fld(8, "passes over the data per cloning round")
-    dagger_rounds: int = fld(1, "rounds where the learner drives and the teacher labels what it visits")
+    dagger_rounds: int = fld(3, "rounds where the learner's team drives (both levels) and the teacher labels what it visits")
     dagger_beta: float = fld(0.5, "probability the teacher, not the learner, acts in a DAgger round")
-    dagger_epochs: int = fld(3, "passes over the aggregated data after each DAgger round")
+    dagger_epochs: int = fld(4, "passes over the aggregated data after each DAgger round")
     batch_size: int = fld(256, "minibatch size of cloning")
     lr: float = fld(1e-3, "Adam learning rate of cloning")
     workers: int = fld(2, "processes generating teacher data in parallel")
@@ -82,6 +82,27 @@ class PPOConfig:
 
 
 @dataclasses.dataclass
+class CollectorConfig:
+    """Where rollouts are collected (hmars_rl/trainers/collectors.py, docs/SCALING.md)."""
+
+    backend: Literal["direct", "process", "ray"] = fld(
+        "direct", "direct: in the learner's process; process: worker processes; ray: Ray actors (pip install 'hmars_rl[ray]')")
+    num_collectors: int = fld(1, "workers; ppo.envs is split evenly between them (direct: exactly 1)")
+    sync: bool = fld(True, "false: workers collect the next rollout during the update, with weights one update old")
+    ray_address: str = fld("", "Ray cluster to join ('auto' or 'ray://host:10001'); empty starts a local instance")
+    ray_cpus_per_collector: float = fld(1.0, "CPUs Ray reserves for each collector actor")
+
+    def validate(self) -> None:
+        check(self.num_collectors >= 1, f"num_collectors: must be >= 1, got {self.num_collectors}")
+        check(self.backend != "direct" or self.num_collectors == 1,
+              f"backend 'direct' runs one collector in the learner's process, got num_collectors {self.num_collectors}; "
+              "choose backend process or ray for more")
+        check(self.backend != "direct" or self.sync,
+              "sync: false needs workers to overlap with the learner; backend 'direct' has none (choose process or ray)")
+        check(self.ray_cpus_per_collector > 0, f"ray_cpus_per_collector: must be > 0, got {self.ray_cpus_per_collector}")
+
+
+@dataclasses.dataclass
 class EvalConfig:
     """Held-out evaluation at the end of training and in ``hmars eval``."""
 
@@ -107,6 +128,7 @@ class TrainConfig:
     policy: PolicyConfig = fld(PolicyConfig(), "network sizes and options")
     teacher: TeacherConfig = fld(TeacherConfig(), "imitation of tabular H-MARS")
     ppo: PPOConfig = fld(PPOConfig(), "MAPPO fine-tuning")
+    collector: CollectorConfig = fld(CollectorConfig(), "where MAPPO's rollouts are collected")
     eval: EvalConfig = fld(EvalConfig(), "held-out evaluation")
 
     def validate(self) -> None:
@@ -114,4 +136,6 @@ class TrainConfig:
         check(self.threads >= 1, f"threads: must be >= 1, got {self.threads}")
         check(self.checkpoint_every >= 1 and self.keep_checkpoints >= 1,
               f"checkpoint_every, keep_checkpoints: must be >= 1, got {self.checkpoint_every}, {self.keep_checkpoints}")
+        check(self.ppo.envs % self.collector.num_collectors == 0,
+              f"ppo.envs {self.ppo.envs} must be a multiple of collector.num_collectors {self.collector.num_collectors}")
         check(bool(self.name) and "/" not in self.name, f"name: must be a plain folder name, got {self.name!r}")

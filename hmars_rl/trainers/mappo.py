@@ -1,6 +1,7 @@
 """MAPPO fine-tuning of the hierarchical team (TorchRL's ``MAPPOLoss``, GAE, value norm).
 
-One iteration: a rollout of ``envs x rollout_steps`` with the :class:`TeamController`, then for
+One iteration: a rollout of ``envs x rollout_steps`` with the :class:`TeamController` (in this
+process or on worker processes / Ray actors, :mod:`hmars_rl.trainers.collectors`), then for
 each group two PPO updates:
 
 - **cell level**, every step: the group's agents under the team reward, GAE over steps
@@ -18,12 +19,10 @@ groups (a cooperative team); time-limit ends are terminal because the state hold
 from __future__ import annotations
 
 import copy
-import dataclasses
 import time
 from typing import Callable, Optional
 
 import torch
-import torch.nn.functional as F
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
@@ -33,8 +32,9 @@ from torchrl.objectives.value.functional import vec_generalized_advantage_estima
 
 from hmars_rl.envs.core import SearchCore
 from hmars_rl.policies.region import masked_logits, pool_by_world
-from hmars_rl.policies.team import TeamController, TeamPolicy, region_mask
-from hmars_rl.trainers.config import PPOConfig
+from hmars_rl.policies.team import TeamPolicy, region_pools
+from hmars_rl.trainers.collectors import Collectors, Rollout
+from hmars_rl.trainers.config import CollectorConfig, PPOConfig
 from hmars_rl.trainers.semimdp import option_advantages
 
 
@@ -86,78 +86,20 @@ def _loss(actor: ProbabilisticActor, critic: TensorDictModule, cfg: PPOConfig, p
     return loss
 
 
-@dataclasses.dataclass
-class Rollout:
-    """What one rollout produced (time-major lists stacked to (B, T, ...))."""
-
-    state: torch.Tensor  # (B, T + 1, C, G, G)
-    window: torch.Tensor  # (B, T, A, C, K, K) float16
-    mask: torch.Tensor  # (B, T, A, n_actions)
-    action: torch.Tensor  # (B, T, A)
-    action_logp: torch.Tensor  # (B, T, A)
-    reward: torch.Tensor  # (B, T)
-    done: torch.Tensor  # (B, T) bool
-    due: torch.Tensor  # (B, T, A) bool
-    goal: torch.Tensor  # (B, T, A)
-    goal_logp: torch.Tensor  # (B, T, A)
-    images: torch.Tensor  # (D, C, G, G) float16, the decisions in (b, t, a) order of due
-    decision_world: torch.Tensor  # (D,)
-    decision_rmask: torch.Tensor  # (D, R)
-    episodes: list  # finished episodes: dicts of confirmed, defused, return
-
-
-def collect(ctl: TeamController, steps: int, stats: dict) -> Rollout:
-    """Run ``steps`` steps of every environment of ``ctl.core`` (resetting finished ones)."""
-    core = ctl.core
-    keep = {k: [] for k in ("state", "window", "mask", "action", "action_logp", "reward", "done", "due", "goal", "goal_logp")}
-    images, worlds, rmasks, episodes = [], [], [], []
-    for _ in range(steps):
-        keep["state"].append(core.state())
-        act = ctl.act()
-        if act.images is not None:
-            b, a = torch.nonzero(act.due, as_tuple=True)
-            images.append((act.images[b, a].half(), b, a, len(keep["due"])))
-            worlds.append(core.world_of_env[b])
-            rmasks.append(region_mask(core)[b])
-        res = core.step(act.action)
-        done = res.terminated | res.truncated
-        stats["confirmed"] += res.confirmed
-        stats["defused"] += res.defused
-        stats["return"] += res.reward
-        for k, v in (("window", act.window.half()), ("mask", act.mask), ("action", act.action),
-                     ("action_logp", act.action_logp), ("reward", res.reward), ("done", done), ("due", act.due),
-                     ("goal", act.goal), ("goal_logp", act.goal_logp)):
-            keep[k].append(v)
-        if bool(done.any()):
-            for b in torch.nonzero(done).reshape(-1).tolist():
-                episodes.append({k: float(stats[k][b]) for k in ("confirmed", "defused", "return")})
-                for k in ("confirmed", "defused", "return"):
-                    stats[k][b] = 0
-            core.reset(mask=done)
-            ctl.options.end(done)
-    keep["state"].append(core.state())
-    out = {k: torch.stack(v, 1) for k, v in keep.items()}
-    # Decisions in (b, t, a) order, to line up with torch.nonzero(due).
-    order_keys, imgs = [], []
-    for img, b, a, t in images:
-        order_keys.append((b * steps + t) * core.A + a)
-        imgs.append(img)
-    key = torch.cat(order_keys)
-    perm = torch.argsort(key)
-    return Rollout(images=torch.cat(imgs)[perm], decision_world=torch.cat(worlds)[perm],
-                   decision_rmask=torch.cat(rmasks)[perm], episodes=episodes, **out)
-
-
 class MAPPOTrainer:
     """Both levels of every group, their losses and one optimiser."""
 
-    def __init__(self, policy: TeamPolicy, core: SearchCore, cfg: PPOConfig, seed: int):
+    def __init__(self, policy: TeamPolicy, core: SearchCore, cfg: PPOConfig, seed: int,
+                 collectors: Optional[Collectors] = None):
+        """:param collectors: where rollouts come from; by default the learner's own ``core``, in process."""
         self.policy, self.core, self.cfg = policy, core, cfg
-        self.ctl = TeamController(policy, core, seed=seed)
+        self.collectors = collectors or Collectors(CollectorConfig(), core.config, len(core.worlds), policy, core,
+                                                   cfg.rollout_steps, seed)
+        self.pools = region_pools(core)
         self.teacher = copy.deepcopy(policy).eval()  # the cloned teacher, frozen: the KL anchor
         for p in self.teacher.parameters():
             p.requires_grad_(False)
-        pools = self.ctl.pools
+        pools = self.pools
         self.losses: dict[tuple[str, str], MAPPOLoss] = {}
         for g in policy.spec.groups:
             nets = policy.groups[g]
@@ -171,19 +113,13 @@ class MAPPOTrainer:
         params = list(policy.parameters()) + [p for l in self.losses.values() for p in l.value_norm.parameters()]
         self.opt = torch.optim.Adam(params, lr=cfg.lr)
         self.gen = torch.Generator().manual_seed(seed)
-        self.stats = {k: torch.zeros(core.B) for k in ("confirmed", "defused", "return")}
-        core.reset(seed=seed)
 
     def state_dict(self) -> dict:
         """The trainer's own state (the policy's weights are saved by the caller)."""
-        opts = self.ctl.options
         return {
             "teacher": self.teacher.state_dict(), "optimizer": self.opt.state_dict(),
             "value_norms": {f"{g}/{lvl}": l.value_norm.state_dict() for (g, lvl), l in self.losses.items()},
-            "core": self.core.state_dict(),
-            "options": {"goal": opts.goal.clone(), "start_region": opts.start_region.clone(), "age": opts.age.clone()},
-            "rng": {"controller": self.ctl.generator.get_state(), "trainer": self.gen.get_state()},
-            "stats": {k: v.clone() for k, v in self.stats.items()},
+            "collectors": self.collectors.state_dict(), "rng": self.gen.get_state(),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -191,15 +127,8 @@ class MAPPOTrainer:
         self.opt.load_state_dict(state["optimizer"])
         for (g, lvl), l in self.losses.items():
             l.value_norm.load_state_dict(state["value_norms"][f"{g}/{lvl}"])
-        self.core.load_state_dict(state["core"])
-        opts = self.ctl.options
-        opts.goal.copy_(state["options"]["goal"])
-        opts.start_region.copy_(state["options"]["start_region"])
-        opts.age.copy_(state["options"]["age"])
-        self.ctl.generator.set_state(state["rng"]["controller"])
-        self.gen.set_state(state["rng"]["trainer"])
-        for k, v in state["stats"].items():
-            self.stats[k].copy_(v)
+        self.collectors.load_state_dict(state["collectors"])
+        self.gen.set_state(state["rng"])
 
     def kl_weight(self, iteration: int) -> float:
         return self.cfg.kl_coef * max(0.0, 1.0 - iteration / self.cfg.kl_decay_iterations)
@@ -267,7 +196,7 @@ class MAPPOTrainer:
         nets = policy.groups[g]
         if level == "cell":
             return _CellActorNet(nets.cell)(td["agents", "window"], td["agents", "mask"])
-        return _RegionActorNet(nets.region, self.ctl.pools)(td["images"], td["world"], td["rmask"])
+        return _RegionActorNet(nets.region, self.pools)(td["images"], td["world"], td["rmask"])
 
     def _kl(self, g: str, level: str, td: TensorDict, logits_now: torch.Tensor) -> torch.Tensor:
         """KL(cloned teacher || policy), averaged over the minibatch's decisions."""
@@ -316,15 +245,16 @@ class MAPPOTrainer:
 
     def iterate(self, iteration: int, log: Callable[[str, float, int], None]) -> dict:
         t0 = time.perf_counter()
-        ro = collect(self.ctl, self.cfg.rollout_steps, self.stats)
+        ro = self.collectors.collect()
         t1 = time.perf_counter()
         self.update(ro, iteration, log)
         t2 = time.perf_counter()
-        frames = self.core.B * self.cfg.rollout_steps
+        frames = ro.reward.numel()
         log("timers/rollout_s", t1 - t0, iteration)
         log("timers/update_s", t2 - t1, iteration)
         log("charts/SPS", frames / (t2 - t0), iteration)
         if ro.episodes:
             for k in ("confirmed", "defused", "return"):
                 log(f"charts/episode_{k}", sum(e[k] for e in ro.episodes) / len(ro.episodes), iteration)
-        return {"frames": frames, "sps": frames / (t2 - t0), "episodes": ro.episodes}
+        return {"frames": frames, "sps": frames / (t2 - t0), "episodes": ro.episodes, "worker": ro.worker,
+                "weights": ro.weights}

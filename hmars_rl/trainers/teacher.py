@@ -10,10 +10,12 @@ the step is recorded twice:
   images (float16), its map, and the teacher's target region (its decision's
   ``target_region``; the region of the target cell in phases 1 and 3).
 
-In a DAgger round the *learner's* cell policy acts (with probability ``1 - beta`` per
-environment and step; the teacher otherwise) on the same windows, and the teacher labels the
-states it visits. The learner's region choice is not used there: the teacher's goals condition
-the learner, so DAgger corrects the cell level's drift along the teacher's routes.
+In a DAgger round the *learner's whole team* acts (with probability ``1 - beta`` per
+environment and step; the teacher otherwise): its region options and its cell moves, through a
+:class:`~hmars_rl.policies.team.TeamController`, so both levels drift into the states their own
+mistakes lead to, and the teacher labels those states. The labels are the teacher's as above
+(cell samples are observed with the teacher's goal written to the simulator, so a window's goal
+channel and its label agree); the learner's goals are restored before it acts.
 """
 
 from __future__ import annotations
@@ -46,15 +48,14 @@ def rollout(env_config: EnvConfig, map_offsets: list[int], n_envs: int, steps: i
     from hmars_rl.envs.factory import build_grid, build_world
     from hmars_rl.envs.view import planner_view
     from hmars_rl.planning import make_planner
-    from hmars_rl.policies.team import agent_regions, region_mask, sample
+    from hmars_rl.policies.team import TeamController, agent_regions, region_mask
 
     torch.set_num_threads(1)
     worlds = [build_world(build_grid(env_config.map, seed_offset=o), env_config.hierarchy) for o in map_offsets]
     core = SearchCore(env_config, worlds, n_envs)
     core.reset(seed=seed)
-    policy = _learner(learner) if learner is not None else None
+    ctl = TeamController(_learner(learner), core, seed=seed) if learner is not None else None
     rng = np.random.default_rng(seed)
-    gen = torch.Generator().manual_seed(seed)
     planners = [make_planner("hmars", env_config) for _ in range(n_envs)]
     views = [planner_view(core, b) for b in range(n_envs)]
     cell = {"window": [], "mask": [], "action": [], "agent": []}
@@ -78,18 +79,17 @@ def rollout(env_config: EnvConfig, map_offsets: list[int], n_envs: int, steps: i
             region["agent"].append(a.numpy())
             region["n_regions"].append(region_mask(core)[b].sum(1).numpy())
         action = teacher_action
-        if policy is not None:
-            learner_action = torch.zeros_like(teacher_action)
-            with torch.no_grad():
-                for g, ids in policy.slices.items():
-                    w, m = window[:, ids].flatten(0, 1), mask[:, ids].flatten(0, 1)
-                    learner_action[:, ids] = sample(policy.policy.groups[g].cell(w, m), gen, False)[0].view(n_envs, -1)
+        if ctl is not None:
+            core.goal_region.copy_(ctl.options.goal)  # the learner acts towards its own goals
+            learner_action = ctl.act().action
             use_learner = torch.from_numpy(rng.random(n_envs) >= beta)[:, None]
             action = torch.where(use_learner, learner_action, teacher_action)
         res = core.step(action)
         done = res.terminated | res.truncated
         if bool(done.any()):
             core.reset(mask=done)
+            if ctl is not None:
+                ctl.options.end(done)
             for b in torch.nonzero(done).reshape(-1).tolist():
                 views[b] = planner_view(core, b)  # the reset may have drawn another map
     a_ids = np.arange(core.A)
@@ -100,19 +100,13 @@ def rollout(env_config: EnvConfig, map_offsets: list[int], n_envs: int, steps: i
     return out
 
 
-class _LearnerHandle:
-    def __init__(self, policy, slices):
-        self.policy, self.slices = policy, slices
-
-
-def _learner(blob: dict) -> _LearnerHandle:
+def _learner(blob: dict):
+    """The learner's TeamPolicy from its spec, config and state dict."""
     from hmars_rl.policies.team import TeamPolicy
 
     policy = TeamPolicy(blob["spec"], blob["cfg"])
     policy.load_state_dict(blob["state"])
-    policy.eval()
-    slices = {g: torch.as_tensor(blob["spec"].agents(g), dtype=torch.long) for g in blob["spec"].groups}
-    return _LearnerHandle(policy, slices)
+    return policy.eval()
 
 
 def collect(env_config: EnvConfig, n_maps: int, n_envs: int, steps: int, seed: int, region_every: int, workers: int,

@@ -11,8 +11,10 @@ CPU, the same numbers as an uninterrupted run.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
+import os
 import time
 from pathlib import Path
 from typing import Any, Callable, Optional
@@ -137,6 +139,7 @@ def _train(exp, cfg: TrainConfig, env_cfg: EnvConfig, *, resume: bool, progress:
     from hmars_rl.envs.factory import make_worlds
     from hmars_rl.policies.team import TeamSpec, region_pools
     from hmars_rl.trainers import bc, teacher
+    from hmars_rl.trainers.collectors import Collectors
     from hmars_rl.trainers.mappo import MAPPOTrainer
 
     run = Path(cfg.runs_dir) / cfg.name
@@ -145,7 +148,6 @@ def _train(exp, cfg: TrainConfig, env_cfg: EnvConfig, *, resume: bool, progress:
     config_dict = to_dict(exp)
     (run / "config.yaml").write_text(dump_yaml(exp))
     log = Logger(run)
-    t_start = time.perf_counter()
 
     worlds = make_worlds(env_cfg, cfg.train_maps)
     core = SearchCore(env_cfg, worlds, cfg.ppo.envs)
@@ -164,7 +166,7 @@ def _train(exp, cfg: TrainConfig, env_cfg: EnvConfig, *, resume: bool, progress:
         say(f"resuming {path.name}: phase {counters['phase']}, iteration {counters['iteration']}, "
             f"frames {counters['frames']}")
 
-    def checkpoint(trainer: Optional[MAPPOTrainer]) -> Path:
+    def checkpoint(trainer: Optional["MAPPOTrainer"]) -> Path:
         counters["wall_s"] = counters.get("wall_s", 0.0) + time.perf_counter() - t_mark[0]
         t_mark[0] = time.perf_counter()
         payload = {"policy": policy.state_dict(), "spec": dataclasses.asdict(spec), "config": config_dict,
@@ -201,7 +203,22 @@ def _train(exp, cfg: TrainConfig, env_cfg: EnvConfig, *, resume: bool, progress:
         # Kept apart from the pruned series: the cloned team is the baseline MAPPO is measured against.
         save_checkpoint(run / "imitation.pt", load_checkpoint(path))
 
-    trainer = MAPPOTrainer(policy, core, cfg.ppo, cfg.seed)
+    collectors = Collectors(cfg.collector, env_cfg, cfg.train_maps, policy, core, cfg.ppo.rollout_steps, cfg.seed)
+    try:
+        return _mappo(cfg, policy, core, collectors, counters, saved, checkpoint, log, ckdir, run, progress, say,
+                      stop_after)
+    finally:
+        collectors.close()
+
+
+def _mappo(cfg: TrainConfig, policy, core, collectors, counters: dict, saved: Optional[dict], checkpoint: Callable,
+           log: Logger, ckdir: Path, run: Path, progress: bool, say: Callable[[str], None],
+           stop_after: Optional[int]) -> dict[str, Any]:
+    from tqdm import tqdm
+
+    from hmars_rl.trainers.mappo import MAPPOTrainer
+
+    trainer = MAPPOTrainer(policy, core, cfg.ppo, cfg.seed, collectors)
     if saved is not None and "trainer" in saved:
         trainer.load_state_dict(saved["trainer"])
     counters["phase"] = "mappo"
@@ -248,3 +265,66 @@ def train_and_evaluate(exp, *, resume: bool = False, progress: bool = True, say:
     say(format_table(report["summary"]))
     result["eval"] = report["summary"]
     return result
+
+
+def seed_run(exp, seed: int):
+    """The experiment of one seed of a sweep: ``train.seed = seed``, run ``<name>_seed<seed>``."""
+    out = copy.deepcopy(exp)
+    out.train.seed = seed
+    out.train.name = f"{exp.train.name}_seed{seed}"
+    out.train.runs_dir = str(Path(exp.train.runs_dir).resolve())  # a Ray worker may run in another folder
+    return out
+
+
+def _train_in_ray_task(exp, resume: bool) -> dict:
+    """One seed's whole training as a Ray task: the learner and its collector in the task's process."""
+    t0 = time.time()
+    result = train(exp, resume=resume, progress=False, say=lambda m: None)
+    return result | {"pid": os.getpid(), "started": t0, "ended": time.time()}
+
+
+def train_seeds(exp, seeds: list[int], *, resume: bool = False, progress: bool = True,
+                say: Callable[[str], None] = print) -> dict:
+    """``hmars train --seeds 0,1,2``: one run per seed, then one evaluation of every final
+    checkpoint on the same held-out maps, aggregated across seeds (mean and 95% CI over seeds).
+
+    Locally the seeds run in turn, each with the configured collectors. With
+    ``train.collector.backend: ray`` each seed is one Ray task of ``train.threads`` CPUs that
+    collects in its own process (``direct``): seeds are what is spread over the cluster, and
+    a task never waits for actors that the other tasks' CPUs keep from starting.
+    """
+    from hmars_rl.evaluation.evaluate import evaluate, format_seeds_table, format_table
+
+    if len(set(seeds)) != len(seeds) or not seeds:
+        raise ConfigError(f"--seeds: need distinct seeds, got {seeds}")
+    runs = [seed_run(exp, s) for s in seeds]
+    col = exp.train.collector
+    if col.backend == "ray":
+        from hmars_rl.trainers.collectors import ensure_ray
+
+        ray = ensure_ray(col.ray_address, max(os.cpu_count() or 1, len(seeds) * exp.train.threads))
+        for r in runs:
+            r.train.collector = dataclasses.replace(r.train.collector, backend="direct", num_collectors=1, sync=True)
+        task = ray.remote(num_cpus=exp.train.threads)(_train_in_ray_task)
+        say(f"training {len(seeds)} seeds as Ray tasks")
+        results = ray.get([task.remote(r, resume) for r in runs])
+    else:
+        results = []
+        for r in runs:
+            say(f"seed {r.train.seed}: runs/{r.train.name}")
+            results.append(train(r, resume=resume, progress=progress, say=say))
+    out: dict[str, Any] = {"seeds": seeds, "runs": [r["run"] for r in results],
+                           "checkpoints": [r["checkpoint"] for r in results],
+                           "tasks": [{k: r[k] for k in ("pid", "started", "ended")} for r in results if "pid" in r]}
+    if exp.train.eval.maps == 0 or any(r["interrupted"] for r in results):
+        return out
+    ev = exp.train.eval
+    report = evaluate(exp.env, out["checkpoints"], n_maps=ev.maps, heldout_seed=ev.heldout_seed, steps=ev.steps,
+                      workers=exp.train.teacher.workers, progress=progress)
+    path = Path(exp.train.runs_dir) / f"{exp.train.name}_seeds.json"
+    path.write_text(json.dumps({k: v for k, v in report.items() if k != "episodes"} | {"seeds": seeds}, indent=1))
+    say(format_table(report["summary"]))
+    say(format_seeds_table(report["per_seed"], report["across_seeds"]))
+    out["eval"] = report["across_seeds"]
+    out["eval_json"] = str(path)
+    return out

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
+
+import numpy as np
 
 from hmars_rl.world.grid import GridMap
 
@@ -18,6 +21,19 @@ class World:
     def finest(self):
         """The finest region level (the one directly above cells)."""
         return self.hierarchy.levels[-1]
+
+    @functools.cached_property
+    def region_distances(self) -> np.ndarray:
+        """(n finest regions, n free cells) float32: path distance of every cell to each region.
+
+        One multi-source Dijkstra per region, computed once per world (every simulator built on
+        this world, e.g. one per evaluation episode, reuses it).
+        """
+        from hmars_rl.world.paths import distance_field
+
+        reg = self.finest.region_of_cell
+        return np.stack([distance_field(self.grid, np.flatnonzero(reg == k))
+                         for k in range(self.finest.n_regions)]).astype(np.float32)
 
 
 __all__ = ["GridMap", "World"]

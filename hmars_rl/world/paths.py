@@ -136,6 +136,29 @@ def shortest_path(grid: GridMap, start: Cell, goal: Cell) -> np.ndarray:
     return grid.cells[np.array(chain[::-1], dtype=np.int64)].copy()
 
 
+def descend(grid: GridMap, field: np.ndarray, start: Cell) -> np.ndarray:
+    """A shortest path from ``start`` to the sources of a :func:`distance_field`, both ends included.
+
+    Each step goes to a neighbour ``n`` with ``field[n] + cost(here, n) == field[here]``, so no
+    search is needed once the field is known (one field serves every start).
+
+    :param field: (N,) distances in free-index order, 0 at the sources.
+    :raises MapError: ``start`` cannot reach a source (``inf`` in the field).
+    """
+    here = _cell_index(grid, start, "start")
+    if not np.isfinite(field[here]):
+        r, c = grid.cells[here]
+        raise MapError(f"{grid.name}: no source is reachable from (row={r}, col={c})")
+    g = grid.graph
+    chain = [here]
+    while field[here] > 0:
+        lo, hi = g.indptr[here], g.indptr[here + 1]
+        nbr, cost = g.indices[lo:hi], g.data[lo:hi]
+        here = int(nbr[np.argmin(field[nbr] + cost)])
+        chain.append(here)
+    return grid.cells[np.array(chain, dtype=np.int64)].copy()
+
+
 def path_length(grid: GridMap, path: np.ndarray | Sequence[Sequence[int]]) -> float:
     """Sum of the step costs along ``path``, each step checked with :func:`step_is_legal`.
 

@@ -1,0 +1,46 @@
+"""Teacher data and DAgger: the learner's whole team drives when asked to, the teacher labels."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hmars_rl.envs.core import SearchCore
+from hmars_rl.envs.factory import make_worlds
+from hmars_rl.policies.team import TeamSpec
+from hmars_rl.trainers import teacher
+from hmars_rl.trainers.train import build_policy
+
+from .test_trainers import tiny
+
+
+def setup():
+    exp = tiny("/nonexistent")
+    core = SearchCore(exp.env, make_worlds(exp.env, 1), 1)
+    spec = TeamSpec.of(core)
+    learner = {"spec": spec, "cfg": exp.train.policy, "state": build_policy(spec, exp.train.policy, 7).state_dict()}
+    return exp.env, learner
+
+
+def run(env, learner=None, beta=1.0):
+    return teacher.rollout(env, [0], 2, 16, seed=3, region_every=1, learner=learner, beta=beta)
+
+
+def test_dagger_with_beta_one_is_the_teachers_own_rollout():
+    env, learner = setup()
+    alone, mixed = run(env), run(env, learner, beta=1.0)
+    assert alone.keys() == mixed.keys()
+    for k in alone:
+        np.testing.assert_array_equal(alone[k], mixed[k], err_msg=k)
+
+
+def test_dagger_with_beta_zero_visits_the_learners_states_with_teacher_labels():
+    env, learner = setup()
+    alone, driven = run(env), run(env, learner, beta=0.0)
+    # Same first state, then the untrained learner takes the team elsewhere.
+    first_step = 2 * 4  # 2 environments x 4 agents
+    np.testing.assert_array_equal(alone["cell_window"][:first_step], driven["cell_window"][:first_step])
+    assert not np.array_equal(alone["cell_window"], driven["cell_window"])
+    # Labels stay legal moves of the visited states (the teacher's, not the learner's, mask-checked).
+    legal = np.take_along_axis(driven["cell_mask"], driven["cell_action"][:, None].astype(np.int64), 1)
+    assert legal.all()
+    assert len(driven["region_target"]) > 0 and (driven["region_target"] < driven["region_n_regions"]).all()
