@@ -1,16 +1,23 @@
 """Soak: ``hmars train`` on the default config for N minutes, resident memory sampled every minute.
 
 The run is a real ``hmars train`` subprocess (imitation, then MAPPO with as many iterations as
-fit); every ``--every`` seconds the resident set size (VmRSS) of the trainer and of all its
-child processes (teacher / collector workers) is read from ``/proc``. At the end the trainer
-gets SIGINT, which must finish its iteration, write a checkpoint and exit 0. Reported: the
-samples, the growth of the trainer's RSS after minute ``--baseline-min`` (max over later
-samples against the sample at that minute: the strict reading), the same within the MAPPO
-phase alone (and after its own first ``--baseline-min`` minutes, since imitation holds
-the teacher's data and MAPPO does not), and the trend after the baseline (least-squares slope; median of the last five
-minutes against the first five), which separates a leak from the allocator's ups and downs::
+fit; with ``--after-imitation`` MAPPO from the start). Every ``--every`` seconds the resident
+set size (VmRSS) of the trainer and of all its child processes is read from ``/proc``. At the
+end the trainer gets SIGINT, which must finish its iteration, write a checkpoint and exit 0.
 
-    .venv/bin/python benchmarks/soak_train.py --minutes 30 --json docs/soak_train.json
+The resident size swings within every iteration (rollout buffers, then update batches), so one
+read a minute lands anywhere in that swing. Each sample therefore also holds the maximum of
+reads every ``--poll`` seconds over its minute (``trainer_window_max_mib``) and the kernel's
+peak so far (VmHWM, ``trainer_peak_mib``). Reported, after minute ``--baseline-min``:
+
+- growth: the largest later value against the value at the baseline (the strict reading), for
+  the single reads, the window maxima and the peak;
+- trend: the least-squares slope and the median of the last five minutes against the first
+  five, which tells a leak from the swing;
+- the same within the MAPPO phase after its own first minutes (imitation holds the teacher's
+  data, which grows by design with each DAgger round)::
+
+    .venv/bin/python benchmarks/soak_train.py --minutes 30 --after-imitation RUN/imitation.pt --json docs/soak_train.json
 """
 
 from __future__ import annotations
@@ -28,15 +35,19 @@ from pathlib import Path
 import yaml
 
 
-def rss_mib(pid: int) -> float:
-    """VmRSS of one process in MiB (0 when it is gone)."""
+def status_mib(pid: int, field: str = "VmRSS") -> float:
+    """A memory field of /proc/<pid>/status in MiB (VmRSS: resident now; VmHWM: peak resident); 0 when gone."""
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
+            if line.startswith(field + ":"):
                 return int(line.split()[1]) / 1024
     except (FileNotFoundError, ProcessLookupError):
         pass
     return 0.0
+
+
+def rss_mib(pid: int) -> float:
+    return status_mib(pid, "VmRSS")
 
 
 def descendants(pid: int) -> list[int]:
@@ -81,6 +92,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--minutes", type=float, default=30.0)
     ap.add_argument("--every", type=float, default=60.0, help="seconds between samples")
+    ap.add_argument("--poll", type=float, default=2.0, help="seconds between RSS reads inside a sample's window")
     ap.add_argument("--baseline-min", type=float, default=5.0)
     ap.add_argument("--config", default=None, help="default: configs/default.yaml")
     ap.add_argument("--after-imitation", default=None, metavar="CKPT",
@@ -118,11 +130,17 @@ def main() -> None:
     t0 = time.time()
     samples = []
     while time.time() - t0 < args.minutes * 60:
-        time.sleep(min(args.every, max(0.0, args.minutes * 60 - (time.time() - t0))))
+        # RSS swings within an iteration (rollout buffers, then update batches): keep the window's maximum.
+        window_max, t_end = 0.0, min(time.time() + args.every, t0 + args.minutes * 60)
+        while time.time() < t_end:
+            window_max = max(window_max, rss_mib(proc.pid))
+            time.sleep(min(args.poll, max(0.0, t_end - time.time())))
         if proc.poll() is not None:
             raise SystemExit(f"the trainer exited early with {proc.returncode}:\n{proc.stdout.read()}")
         kids = descendants(proc.pid)
         s = {"minute": round((time.time() - t0) / 60, 2), "trainer_mib": rss_mib(proc.pid),
+             "trainer_window_max_mib": max(window_max, rss_mib(proc.pid)),
+             "trainer_peak_mib": status_mib(proc.pid, "VmHWM"),
              "children_mib": sum(rss_mib(k) for k in kids), "children": len(kids),
              "phase": "mappo" if (work / "soak" / "imitation.pt").exists() else "imitation",
              "load": os.getloadavg()[0]}
@@ -144,6 +162,9 @@ def main() -> None:
         "total_growth_after_baseline_pct": growth(later, "total_mib"),
         "trainer_growth_within_mappo_pct": growth(mappo, "trainer_mib"),
         "trainer_trend_after_baseline": trend(later, "trainer_mib"),
+        "trainer_window_max_growth_after_baseline_pct": growth(later, "trainer_window_max_mib"),
+        "trainer_window_max_trend_after_baseline": trend(later, "trainer_window_max_mib"),
+        "trainer_peak_growth_after_baseline_pct": growth(later, "trainer_peak_mib"),
         "trainer_growth_mappo_after_its_first_baseline_min_pct": growth(settled, "trainer_mib"),
         "trainer_trend_mappo_after_its_first_baseline_min": trend(settled, "trainer_mib"),
         "mappo_from_minute": mappo[0]["minute"] if mappo else None,

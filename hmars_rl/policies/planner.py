@@ -12,6 +12,7 @@ path to the goal region's nearest cell (phase 2) or the next cell (phase 3);
 
 from __future__ import annotations
 
+import math
 from typing import Any, Optional
 
 import numpy as np
@@ -83,9 +84,9 @@ class LearnedPlanner(Planner):
             path = self._path(view, pos, goal, action, inside or not self.paths)
             out[name] = Decision(agent=name, group=view.agent_groups[a], action=action, phase=3 if inside else 2,
                                  target_cell=(int(path[-1, 0]), int(path[-1, 1])), target_region=goal,
-                                 path=path, value=float(np.exp(act.action_logp[0, a])),
+                                 path=path, value=math.exp(float(act.action_logp[0, a])),
                                  values={"option_age": float(self._ctl.options.age[0, a]),
-                                         "action_probability": float(np.exp(act.action_logp[0, a]))})
+                                         "action_probability": math.exp(float(act.action_logp[0, a]))})
         return out
 
     @staticmethod
