@@ -1,13 +1,13 @@
 # The long run of the benchmarks (docs/BENCHMARKS.md): the default task and team, more teacher
-# data, two DAgger rounds and ten times the MAPPO iterations. Fields not named here keep the
+# data, four DAgger rounds and ten times the MAPPO iterations. Fields not named here keep the
 # embedded default (configs/default.yaml is not read; the dataclass defaults are the same).
 train:
   name: long
   train_maps: 64
   checkpoint_every: 10
   teacher:
-    envs: 32
-    dagger_rounds: 2
+    envs: 64
+    dagger_rounds: 4
   ppo:
     iterations: 200
     kl_decay_iterations: 100
