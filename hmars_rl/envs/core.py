@@ -171,6 +171,9 @@ class SearchCore:
         self.world_n_regions = torch.tensor(nreg, device=dev)
         self.world_moves = torch.stack(moves).to(dev)  # (n_worlds, 2, HW, n_moves)
         self.max_regions = int(max(nreg))
+        # Cells per finest region of each world (padding regions count 1, they hold nothing).
+        self.world_region_size = torch.stack([
+            torch.bincount(reg[reg >= 0], minlength=self.max_regions).clamp_min(1).float() for reg in region]).to(dev)
         self.sensing = _Readings(self, {g: c.sensor_radius for g, c in self.group_cfg.items()}, with_sight=True)
         confirm = {g: c.confirm_radius for g, c in self.group_cfg.items()
                    if c.confirm_radius > 0 and self.group_count[g] > 0}
@@ -497,8 +500,7 @@ class SearchCore:
     def region_mean_entropy(self) -> torch.Tensor:
         """(B, max_regions) mean binary entropy of the belief over each region's cells, in bits (0 to 1)."""
         bits = bel.binary_entropy(self.belief) / math.log(2.0)
-        size = self._region_sums((self.region >= 0).float())
-        return self._region_sums(bits) / size.clamp_min(1.0)
+        return self._region_sums(bits) / self.world_region_size[self.world_of_env]
 
     def observe(self) -> dict[str, torch.Tensor]:
         """The PMF-image observations of every agent and the critics' global state.
@@ -538,7 +540,7 @@ class SearchCore:
         pad = torch.zeros(B, 2, 1, device=self.device)
         slots = self.region_slot[:, None].expand(B, 2, -1)
         painted = torch.gather(torch.cat([per_region, pad], 2), 2, slots)  # (B, 2, HW + 1)
-        regional = self._pool(torch.stack([self.grid_view(painted[:, 0]), self.grid_view(painted[:, 1])], 1))
+        regional = self._pool(painted[:, :, : self.HW].reshape(B, 2, self.H, self.W))
         regional = torch.cat([regional, pooled[:, 1:2]], 1)[:, None].expand(B, A, 3, g, g)
         return _stack_channels(shared, selves), _stack_channels(regional, selves)
 
