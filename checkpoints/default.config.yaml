@@ -65,8 +65,8 @@ demo:
   policy: random
   out: out/demo
 train:
-  name: big
-  runs_dir: /tmp/exp/runs
+  name: default
+  runs_dir: runs
   train_maps: 32
   seed: 0
   threads: 2
@@ -74,15 +74,16 @@ train:
   keep_checkpoints: 3
   policy:
     region_hidden: 16
-    cell_hidden: 64
+    cell_hidden: 128
+    cell_channels: 16
     critic_hidden: 128
     option_timeout: 4
   teacher:
-    envs: 48
+    envs: 64
     steps: 300
-    region_every: 2
+    region_every: 4
     bc_epochs: 8
-    dagger_rounds: 3
+    dagger_rounds: 4
     dagger_beta: 0.5
     dagger_epochs: 4
     batch_size: 256

@@ -70,17 +70,19 @@ train:                      # `make train`: imitation of tabular H-MARS, then MA
   keep_checkpoints: 3
   policy:
     region_hidden: 16
-    cell_hidden: 64
+    cell_hidden: 128
+    cell_channels: 16
     critic_hidden: 128
     option_timeout: 4       # a region option ends on arrival or after 4 steps
   teacher:
-    envs: 48
+    envs: 64
     steps: 300
-    region_every: 2
+    region_every: 4          # region images dominate cloning time; the cells need the data more
     bc_epochs: 8
-    dagger_rounds: 3         # the learner's whole team drives, the teacher labels what it visits
+    dagger_rounds: 4         # the learner's whole team drives, the teacher labels what it visits
     dagger_beta: 0.5
     dagger_epochs: 4
+    dagger_epoch_size: aggregate   # each DAgger epoch passes over all the data so far ("round": one round's worth, 0.77 vs 0.83)
     batch_size: 256
     lr: 0.001
     workers: 2

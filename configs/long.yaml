@@ -6,8 +6,8 @@ train:
   train_maps: 64
   checkpoint_every: 10
   teacher:
-    envs: 64
-    dagger_rounds: 4
+    envs: 96
+    dagger_rounds: 6
   ppo:
     iterations: 200
     kl_decay_iterations: 100

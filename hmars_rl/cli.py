@@ -212,7 +212,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from hmars_rl.evaluation.evaluate import evaluate, format_seeds_table, format_table
+    from hmars_rl.evaluation.evaluate import evaluate, format_comparison, format_seeds_table, format_table
     from hmars_rl.experiment import load_config
     from hmars_rl.trainers.train import env_of_checkpoint
 
@@ -228,11 +228,13 @@ def cmd_eval(args: argparse.Namespace) -> int:
     steps = args.steps or (ev.steps if ev else 300)
     report = evaluate(env, args.checkpoint, maps=args.map, n_maps=args.episodes, steps=steps,
                       heldout_seed=ev.heldout_seed if ev else 100000, workers=args.workers, greedy=args.greedy,
+                      temperature=args.temperature,
                       planners=args.planners, progress=not args.quiet)
     if report["summary"]:
         print(format_table(report["summary"]))
     if "across_seeds" in report:
         print(format_seeds_table(report["per_seed"], report["across_seeds"]))
+        print(format_comparison(args.checkpoint[0], report["versus_first"]))
     write_json(args.json, report)
     return 0
 
@@ -273,7 +275,8 @@ def _add_learning_parsers(sub) -> None:
 
     p = sub.add_parser("eval", help="a checkpoint against the tabular teacher and the oracle")
     p.add_argument("checkpoint", nargs="+",
-                   help="a ckpt_*.pt file written by hmars train; several (one per seed) are aggregated across seeds")
+                   help="a ckpt_*.pt file written by hmars train; several are aggregated across seeds and each "
+                        "compared with the first, pair by pair on the same episodes")
     p.add_argument("--map", nargs="+", default=None,
                    help="named maps (default: held-out procedural maps like the training ones)")
     p.add_argument("--episodes", type=int, default=50, help="episodes (maps, or seeds per named map)")
@@ -281,6 +284,8 @@ def _add_learning_parsers(sub) -> None:
     p.add_argument("--workers", type=int, default=2, help="worker processes")
     p.add_argument("--greedy", action="store_true",
                    help="the learned team takes its most probable choices (default: sampled, seeded per episode)")
+    p.add_argument("--temperature", type=float, default=1.0,
+                   help="temperature of the learned team's sampled choices (default 1: the policy as trained)")
     p.add_argument("--planners", nargs="+", default=["learned", "hmars", "oracle"],
                    help="what to play: learned (the checkpoint) and any tabular planner")
     p.add_argument("--quiet", action="store_true")

@@ -187,6 +187,11 @@ def test_hmars_eval_aggregates_checkpoints_across_seeds(sweep, tmp_path, capsys)
     assert "across 2 seeds" in text
     report = json.loads(path.read_text())
     assert len(report["per_seed"]) == 2 and report["across_seeds"]["seeds"] == 2
+    first, second = out["checkpoints"]
+    diff = report["versus_first"][second]["defused"]
+    means = [report["per_seed"][c]["learned"]["defused"]["mean"] for c in (first, second)]
+    assert diff["n"] == 2 and diff["mean"] == pytest.approx(means[1] - means[0])  # same episodes: paired
+    assert f"{second} - {first}, defused" in text
 
 
 def test_bad_seed_lists_are_refused_by_the_cli(capsys):

@@ -87,6 +87,24 @@ def test_masked_logits_get_zero_probability():
     assert float(out[0, 1]) == MASKED_LOGIT and float(torch.softmax(out, -1)[0, 1]) == 0.0
 
 
+def test_sampling_temperature_sharpens_towards_the_argmax_and_keeps_masks():
+    from hmars_rl.policies.region import masked_logits
+    from hmars_rl.policies.team import sample
+
+    logits = masked_logits(torch.tensor([[2.0, 1.0, 0.5, 3.0]]).repeat(4000, 1), torch.tensor([1.0, 1.0, 1.0, 0.0]))
+    freq = {}
+    for t in (1.0, 0.25):
+        a, lp = sample(logits, torch.Generator().manual_seed(0), t)
+        assert not bool((a == 3).any())  # masked at every temperature
+        freq[t] = torch.bincount(a, minlength=4).double() / a.numel()
+        want = torch.softmax(logits[0] / t, -1)  # the tempered distribution, and its log-probabilities
+        assert torch.allclose(freq[t], want.double(), atol=0.03)
+        assert torch.allclose(lp, torch.log(want)[a])
+    assert freq[0.25][0] > freq[1.0][0]
+    a, lp = sample(logits, None, 0.0)  # temperature 0 is the argmax
+    assert bool((a == 0).all()) and torch.allclose(lp, torch.log_softmax(logits[0], -1)[0].expand(4000))
+
+
 def test_decentralised_actor_ignores_other_agents_the_critic_does_not(team):
     core, policy = team
     cell = _CellActorNet(policy.groups["humans"].cell)

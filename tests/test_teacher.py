@@ -44,3 +44,31 @@ def test_dagger_with_beta_zero_visits_the_learners_states_with_teacher_labels():
     legal = np.take_along_axis(driven["cell_mask"], driven["cell_action"][:, None].astype(np.int64), 1)
     assert legal.all()
     assert len(driven["region_target"]) > 0 and (driven["region_target"] < driven["region_n_regions"]).all()
+
+
+def test_a_fractional_epoch_visits_that_share_of_each_levels_rows():
+    import pytest
+
+    from hmars_rl.policies.team import TeamPolicy, region_pools
+    from hmars_rl.trainers import bc
+
+    env, learner = setup()
+    data = run(env)
+    core = SearchCore(env, make_worlds(env, 1), 1)
+    policy = TeamPolicy(learner["spec"], learner["cfg"])
+    seen = {"cell": 0, "region": 0}
+    for g in policy.spec.groups:
+        nets = {"cell": policy.groups[g].cell, "region": policy.groups[g].region.encoder}  # bc reads pixel logits
+        for level in seen:
+            nets[level].register_forward_hook(
+                lambda m, args, out, level=level: seen.__setitem__(level, seen[level] + out.shape[0]))
+    pools = region_pools(core)
+    for fraction in (1.0, 0.25):
+        seen.update(cell=0, region=0)
+        bc.clone(policy, data, pools, epochs=2, batch_size=8, lr=1e-3, seed=0, epoch_fraction=fraction)
+        want = {lvl: 2 * sum(max(1, round(fraction * int(np.isin(data[f"{lvl}_agent"], policy.spec.agents(g)).sum())))
+                             for g in policy.spec.groups) for lvl in seen}
+        assert seen == want, fraction
+    assert want["cell"] < len(data["cell_action"]) * 2  # the quarter epoch did visit fewer rows
+    with pytest.raises(ValueError, match="epoch_fraction: must lie in .*got 0.0"):
+        bc.clone(policy, data, pools, epochs=1, batch_size=8, lr=1e-3, seed=0, epoch_fraction=0.0)

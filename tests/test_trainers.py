@@ -52,6 +52,25 @@ def test_saved_policy_loads_with_equal_parameters(straight):
         assert torch.equal(v, saved[k])
 
 
+def test_checkpoint_from_before_cell_channels_loads_with_the_old_width(straight, tmp_path):
+    import dataclasses
+
+    from hmars_rl.trainers.config import PolicyConfig
+    from hmars_rl.trainers.train import build_policy, spec_from_dict
+
+    payload = load_checkpoint(straight["checkpoint"])
+    sizes = dict(payload["config"]["train"]["policy"], cell_channels=8)
+    old = build_policy(spec_from_dict(payload["spec"]), from_dict(PolicyConfig, sizes), 1)
+    del sizes["cell_channels"]  # what a checkpoint of the earlier version says
+    payload["config"]["train"]["policy"] = sizes
+    payload["policy"] = old.state_dict()
+    path = save_checkpoint(tmp_path / "old.pt", {k: v for k, v in payload.items() if k != "versions"})
+    loaded = load_policy(path)
+    assert loaded.cfg.cell_channels == 8 and dataclasses.asdict(loaded.cfg) != dataclasses.asdict(PolicyConfig())
+    for k, v in old.state_dict().items():
+        assert torch.equal(v, loaded.state_dict()[k]), k
+
+
 def test_training_logs_the_named_metrics(straight):
     last = straight["last"]
     for tag in ("charts/SPS", "timers/rollout_s", "losses/humans/cell_loss_critic", "charts/humans/cell_clip_fraction",

@@ -18,6 +18,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from hmars_rl.envs.config import EnvConfig
+from hmars_rl.errors import ConfigError
 from hmars_rl.evaluation.bench_task import mean_ci
 
 EVAL_PLANNERS = ("learned", "hmars", "oracle")
@@ -37,7 +38,8 @@ _CACHE: dict = {}
 
 
 def _episode(args: tuple) -> dict:
-    """One episode in a worker: (env_config, map name or None, map offset, planner, seed, steps, checkpoint, greedy)."""
+    """One episode in a worker: (env_config, map name or None, map offset, planner, seed, steps, checkpoint,
+    temperature of the learned team's choices, 0 for greedy)."""
     import torch
 
     torch.set_num_threads(1)
@@ -46,12 +48,13 @@ def _episode(args: tuple) -> dict:
     from hmars_rl.evaluation.episode import run_episode
     from hmars_rl.planning import make_planner
 
-    env_config, map_name, offset, planner_name, seed, steps, checkpoint, greedy = args
+    env_config, map_name, offset, planner_name, seed, steps, checkpoint, temperature = args
     key = (map_name, offset, env_config.map.seed)
     world = _CACHE.get(key) or _CACHE.setdefault(key, _world(env_config, map_name, offset))
     cfg = dataclasses.replace(env_config, max_steps=steps, seed=seed)
     core = SearchCore(cfg, [world], 1)
-    params = {"checkpoint": checkpoint, "paths": False, "greedy": greedy, "seed": seed} if planner_name == "learned" else {}
+    params = {"checkpoint": checkpoint, "paths": False, "greedy": temperature == 0, "temperature": temperature or 1.0,
+              "seed": seed} if planner_name == "learned" else {}
     planner = make_planner(planner_name, cfg, **params)
     if hasattr(planner, "attach"):
         planner.attach(core, 0)
@@ -72,9 +75,30 @@ def paired_ratio(num: Sequence[float], den: Sequence[float], *, seed: int = 0, n
     return {"ratio": float(a.sum() / b.sum()), "ci95": [float(np.percentile(boots, 2.5)), float(np.percentile(boots, 97.5))]}
 
 
+def paired_difference(a: Sequence[float], b: Sequence[float]) -> dict:
+    """mean(a - b) over the same episodes, with its 95% paired Student-t CI (``n`` pairs)."""
+    m, lo, hi = mean_ci(np.asarray(a, float) - np.asarray(b, float))
+    return {"mean": m, "ci95": [lo, hi], "n": len(a)}
+
+
+def compare_to_first(episodes: list[dict], checkpoints: Sequence[str]) -> dict:
+    """Each learned checkpoint after the first against the first, pair by pair on the same
+    (map, seed) episodes: same map, mines and seed, so a map's difficulty cancels out (e.g.
+    MAPPO against the imitation checkpoint it started from)."""
+    learned = [e for e in episodes if e["planner"] == "learned"]
+    by = {c: {(e["map"], e["seed"]): e for e in learned if e.get("checkpoint") == c} for c in checkpoints}
+    base = by[checkpoints[0]]
+    out: dict = {}
+    for c in checkpoints[1:]:
+        keys = sorted(set(base) & set(by[c]))
+        out[c] = {m: paired_difference([by[c][k][m] for k in keys], [base[k][m] for k in keys])
+                  for m in ("confirmed", "defused")}
+    return out
+
+
 def evaluate(env_config: EnvConfig, checkpoint: str | Sequence[str], *, maps: Optional[Sequence[str]] = None,
              n_maps: int = 50, heldout_seed: int = 100000, steps: int = 300, planners: Sequence[str] = EVAL_PLANNERS,
-             workers: int = 2, greedy: bool = False, progress: bool = True) -> dict:
+             workers: int = 2, greedy: bool = False, temperature: float = 1.0, progress: bool = True) -> dict:
     """Evaluate ``checkpoint`` on named maps (``maps``, one episode each per seed 0..n_maps-1) or on
     ``n_maps`` held-out procedural maps (map seeds ``heldout_seed + i``, episode seed i).
 
@@ -83,9 +107,9 @@ def evaluate(env_config: EnvConfig, checkpoint: str | Sequence[str], *, maps: Op
     ``across_seeds`` (:func:`summarise_seeds`).
 
     :param greedy: the learned team takes its most probable choices; by default it samples them
-        (seeded by the episode seed): the argmax of a cloned policy can lock into a loop
-        (checkpoints/default.pt on the 50 held-out maps: 4.98 confirmed sampled against 3.82
-        greedy, docs/BENCHMARKS.md).
+        (seeded by the episode seed): the argmax of a cloned policy can lock into a loop, and
+        the shipped checkpoint defuses fewer mines greedy than sampled (docs/BENCHMARKS.md).
+    :param temperature: of the learned team's sampled choices (1: the policy as trained).
     """
     from tqdm import tqdm
 
@@ -96,7 +120,10 @@ def evaluate(env_config: EnvConfig, checkpoint: str | Sequence[str], *, maps: Op
     else:
         held = dataclasses.replace(env_config, map=dataclasses.replace(env_config.map, seed=heldout_seed))
         episodes = [(held, None, i, i) for i in range(n_maps)]
-    jobs = [(env, m, off, p, s, steps, c, greedy) for env, m, off, s in episodes for p, c in runs]
+    if not temperature > 0:
+        raise ConfigError(f"temperature: must be > 0 (greedy is the argmax), got {temperature}")
+    t = 0.0 if greedy else float(temperature)
+    jobs = [(env, m, off, p, s, steps, c, t) for env, m, off, s in episodes for p, c in runs]
     with cf.ProcessPoolExecutor(max_workers=workers) as pool:
         played = list(tqdm(pool.map(_episode, jobs), total=len(jobs), desc="eval", disable=not progress))
     for job, ep in zip(jobs, played):
@@ -144,7 +171,8 @@ def summarise_seeds(episodes: list[dict], checkpoints: Sequence[str]) -> dict:
             if key in learned[0]:
                 m, lo, hi = mean_ci([row[key]["ratio"] for row in learned])
                 across[key] = {"ratio": m, "ci95": [lo, hi]}
-    return {"summary": summarise(refs) if refs else {}, "per_seed": per_seed, "across_seeds": across}
+    return {"summary": summarise(refs) if refs else {}, "per_seed": per_seed, "across_seeds": across,
+            "versus_first": compare_to_first(episodes, checkpoints)}
 
 
 def format_seeds_table(per_seed: dict, across: dict) -> str:
@@ -158,6 +186,16 @@ def format_seeds_table(per_seed: dict, across: dict) -> str:
                      f"{fmt(r[ratio], 'ratio') if ratio else '-'} |")
     lines.append(f"| **across {across['seeds']} seeds** | {fmt(across['confirmed'])} | {fmt(across['defused'])} | "
                  f"{fmt(across[ratio], 'ratio') if ratio else '-'} |")
+    return "\n".join(lines)
+
+
+def format_comparison(first: str, versus: dict) -> str:
+    """The paired differences of :func:`compare_to_first`, one line per checkpoint and metric."""
+    lines = []
+    for c, metrics in versus.items():
+        for metric, v in metrics.items():
+            lines.append(f"{c} - {first}, {metric}: {v['mean']:+.2f} [{v['ci95'][0]:+.2f}, {v['ci95'][1]:+.2f}] "
+                         f"(paired over {v['n']} episodes)")
     return "\n".join(lines)
 
 

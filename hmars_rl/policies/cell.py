@@ -21,17 +21,18 @@ class CellPolicy(nn.Module):
     :param window: window side K = 2r + 1 (at least 5).
     :param n_actions: simulator actions (moves + stay + defuse).
     :param hidden: width of the last hidden layer.
+    :param channels: channels of the first convolution (the second, strided one has twice as many).
     """
 
-    def __init__(self, in_channels: int, window: int, n_actions: int, hidden: int = 64):
+    def __init__(self, in_channels: int, window: int, n_actions: int, hidden: int = 64, channels: int = 8):
         super().__init__()
         if window < 5:
             raise ValueError(f"the cell policy needs a window of at least 5 cells, got {window}")
         side = (window - 2 - 3) // 2 + 1
         self.net = nn.Sequential(
-            nn.Conv2d(in_channels, 8, 3), nn.ReLU(),
-            nn.Conv2d(8, 16, 3, stride=2), nn.ReLU(),
-            nn.Flatten(), nn.Linear(16 * side * side, hidden), nn.ReLU(),
+            nn.Conv2d(in_channels, channels, 3), nn.ReLU(),
+            nn.Conv2d(channels, 2 * channels, 3, stride=2), nn.ReLU(),
+            nn.Flatten(), nn.Linear(2 * channels * side * side, hidden), nn.ReLU(),
             nn.Linear(hidden, n_actions),
         )
 

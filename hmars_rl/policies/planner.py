@@ -31,6 +31,8 @@ class LearnedPlanner(Planner):
 
     :param checkpoint: a checkpoint written by ``hmars train`` (or ``policy``: a TeamPolicy).
     :param greedy: take the most probable region and action (default) instead of sampling.
+    :param temperature: when not greedy, sample from ``softmax(logits / temperature)`` (1: the
+        policy as trained).
     :param seed: seed of the sampling generator.
     :param paths: compute the phase-2 path to the goal region (for guidance: a walk down the
         world's cached distance field of that region); without, ``path`` is the agent's cell
@@ -38,18 +40,21 @@ class LearnedPlanner(Planner):
     """
 
     def __init__(self, env_config: EnvConfig, *, checkpoint: Optional[str] = None, policy: Any = None,
-                 greedy: bool = True, seed: int = 0, paths: bool = True, **params: Any):
+                 greedy: bool = True, temperature: float = 1.0, seed: int = 0, paths: bool = True, **params: Any):
         if params:
-            raise ConfigError(f"planner.learned: unknown parameter(s) {sorted(params)} (known: checkpoint, policy, greedy, seed, paths)")
+            raise ConfigError(f"planner.learned: unknown parameter(s) {sorted(params)} (known: checkpoint, policy, greedy, temperature, "
+                              "seed, paths)")
         if policy is None:
             if checkpoint is None:
                 raise ConfigError("planner.learned: needs checkpoint=PATH")
             from hmars_rl.trainers.train import load_policy
 
             policy = load_policy(checkpoint)
-        super().__init__(env_config, checkpoint=checkpoint, greedy=greedy, seed=seed)
+        if not temperature > 0:
+            raise ConfigError(f"planner.learned: temperature must be > 0 (greedy=true is the argmax), got {temperature}")
+        super().__init__(env_config, checkpoint=checkpoint, greedy=greedy, temperature=temperature, seed=seed)
         self.policy = policy.eval()
-        self.greedy, self.seed, self.paths = bool(greedy), int(seed), bool(paths)
+        self.greedy, self.temperature, self.seed, self.paths = bool(greedy), float(temperature), int(seed), bool(paths)
         self._ctl = None
         self._core = None
 
@@ -63,7 +68,7 @@ class LearnedPlanner(Planner):
             raise ConfigError(f"planner.learned: the checkpoint's team {self.policy.spec} does not match this "
                               f"simulator's {TeamSpec.of(core)}")
         self._core = core
-        self._ctl = TeamController(self.policy, core, seed=self.seed, greedy=self.greedy)
+        self._ctl = TeamController(self.policy, core, seed=self.seed, greedy=self.greedy, temperature=self.temperature)
         return self
 
     def plan(self, view: PlannerView) -> dict[str, Decision]:

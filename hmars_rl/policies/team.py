@@ -59,7 +59,7 @@ class GroupPolicies(nn.Module):
         super().__init__()
         ids, n = spec.agents(group), len(spec.agent_groups)
         self.region = RegionPolicy(spec.image_channels, cfg.region_hidden)
-        self.cell = CellPolicy(spec.window_channels, spec.window, spec.n_actions, cfg.cell_hidden)
+        self.cell = CellPolicy(spec.window_channels, spec.window, spec.n_actions, cfg.cell_hidden, cfg.cell_channels)
         self.region_critic = CentralCritic(spec.state_channels, ids, n, cfg.critic_hidden)
         self.cell_critic = CentralCritic(spec.state_channels, ids, n, cfg.critic_hidden)
 
@@ -135,21 +135,29 @@ class Act:
     images: Optional[torch.Tensor] = None  # (B, A, C, G, G) when any was due
 
 
-def sample(logits: torch.Tensor, generator: Optional[torch.Generator], greedy: bool) -> tuple[torch.Tensor, torch.Tensor]:
-    """An action per row and its log-probability (argmax when ``greedy``)."""
-    logp = torch.log_softmax(logits, -1)
-    if greedy:
+def sample(logits: torch.Tensor, generator: Optional[torch.Generator], temperature: float = 1.0
+           ) -> tuple[torch.Tensor, torch.Tensor]:
+    """An action per row from ``softmax(logits / temperature)`` and its log-probability under
+    that distribution; the argmax (log-probability of the untempered policy) at temperature 0."""
+    if temperature == 0:
         a = logits.argmax(-1)
-    else:
-        a = torch.multinomial(logp.exp(), 1, generator=generator).reshape(-1)
+        return a, torch.log_softmax(logits, -1).gather(-1, a[:, None]).reshape(-1)
+    logp = torch.log_softmax(logits / temperature, -1)
+    a = torch.multinomial(logp.exp(), 1, generator=generator).reshape(-1)
     return a, logp.gather(-1, a[:, None]).reshape(-1)
 
 
 class TeamController:
     """Runs a :class:`TeamPolicy` in a :class:`SearchCore`: region options, then cell moves."""
 
-    def __init__(self, policy: TeamPolicy, core: SearchCore, *, seed: int = 0, greedy: bool = False):
-        self.policy, self.core, self.greedy = policy, core, greedy
+    def __init__(self, policy: TeamPolicy, core: SearchCore, *, seed: int = 0, greedy: bool = False,
+                 temperature: float = 1.0):
+        """:param temperature: of the sampled choices (1: the policy as trained, which MAPPO's rollouts
+        need; below 1 nearer its most probable choices); ``greedy`` is temperature 0."""
+        if not temperature >= 0:
+            raise ValueError(f"temperature: must be >= 0, got {temperature}")
+        self.policy, self.core = policy, core
+        self.temperature = 0.0 if greedy else float(temperature)
         self.options = Options(core, policy.cfg.option_timeout)
         self.pools = region_pools(core)
         self.generator = torch.Generator(device=core.device)
@@ -174,7 +182,7 @@ class TeamController:
                 a = ids[a]
                 net = self.policy.groups[g].region
                 logits = pool_by_world(net.pixel_logits(images[b, a]), core.world_of_env[b], self.pools)
-                choice, lp = sample(masked_logits(logits, rmask[b]), self.generator, self.greedy)
+                choice, lp = sample(masked_logits(logits, rmask[b]), self.generator, self.temperature)
                 goal[b, a], goal_logp[b, a] = choice, lp
             self.options.start(due, goal)
         window, mask = core.observe_windows()
@@ -182,7 +190,7 @@ class TeamController:
         action_logp = torch.zeros(B, core.A)
         for g, ids in self.slices.items():
             w, m = window[:, ids].flatten(0, 1), mask[:, ids].flatten(0, 1)
-            a, lp = sample(self.policy.groups[g].cell(w, m), self.generator, self.greedy)
+            a, lp = sample(self.policy.groups[g].cell(w, m), self.generator, self.temperature)
             action[:, ids], action_logp[:, ids] = a.view(B, -1), lp.view(B, -1)
         self.options.tick()
         return Act(action, action_logp, due, goal, goal_logp, window, mask, images)

@@ -12,9 +12,10 @@ from hmars_rl.policies.region import masked_logits, pool_by_world
 from hmars_rl.policies.team import TeamPolicy
 
 
-def _batches(n: int, size: int, gen: torch.Generator):
-    order = torch.randperm(n, generator=gen)
-    for i in range(0, n, size):
+def _batches(n: int, size: int, gen: torch.Generator, visit: Optional[int] = None):
+    """Minibatches of a random permutation of ``range(n)``, its first ``visit`` entries (all by default)."""
+    order = torch.randperm(n, generator=gen)[:visit]
+    for i in range(0, order.numel(), size):
         yield order[i : i + size]
 
 
@@ -36,11 +37,18 @@ def group_rows(data: dict[str, np.ndarray], prefix: str, agents: list[int]) -> n
 
 def clone(policy: TeamPolicy, data: dict[str, np.ndarray], pools: torch.Tensor, *, epochs: int, batch_size: int,
           lr: float, seed: int, log: Optional[Callable[[str, float, int], None]] = None, step0: int = 0,
-          progress=None) -> dict[str, float]:
-    """Fit both levels of every group to the teacher's labels; returns the final training accuracies.
+          progress=None, epoch_fraction: float = 1.0) -> dict[str, float]:
+    """Fit both levels of every group to the teacher's labels; returns the final training accuracies
+    (over the rows each epoch visited).
 
     ``log(tag, value, step)`` receives ``losses/<group>/bc_{cell,region}`` per epoch.
+
+    :param epoch_fraction: an epoch visits a fresh random ``epoch_fraction`` of each group's and
+        level's rows (1: all of them), so an epoch over aggregated DAgger data can cost one round's
+        worth of steps however many rounds came before.
     """
+    if not 0.0 < epoch_fraction <= 1.0:
+        raise ValueError(f"epoch_fraction: must lie in (0, 1], got {epoch_fraction}")
     gen = torch.Generator().manual_seed(seed)
     opt = torch.optim.Adam(policy.parameters(), lr=lr)
     tensors = {k: torch.from_numpy(v) for k, v in data.items()}
@@ -53,7 +61,8 @@ def clone(policy: TeamPolicy, data: dict[str, np.ndarray], pools: torch.Tensor, 
                 if rows.numel() == 0:
                     continue
                 total, right, loss_sum = 0, 0, 0.0
-                for idx in _batches(rows.numel(), batch_size, gen):
+                visit = max(1, round(epoch_fraction * rows.numel()))
+                for idx in _batches(rows.numel(), batch_size, gen, visit):
                     r = rows[idx]
                     if level == "cell":
                         logits = cell_logits(policy, g, tensors["cell_window"][r], tensors["cell_mask"][r])

@@ -13,25 +13,29 @@ class PolicyConfig:
     """Sizes of the learned networks."""
 
     region_hidden: int = fld(16, "channels of the region policy's dilated convolutions")
-    cell_hidden: int = fld(64, "last hidden width of the cell policy")
+    cell_hidden: int = fld(128, "last hidden width of the cell policy")
+    cell_channels: int = fld(16, "channels of the cell policy's first convolution (the second has twice as many)")
     critic_hidden: int = fld(128, "trunk width of the centralised critics")
     option_timeout: int = fld(4, "steps after which a region option ends even before arrival (and a 'stay' option ends)")
 
     def validate(self) -> None:
-        check_at_least(self, 1, "region_hidden", "cell_hidden", "critic_hidden", "option_timeout")
+        check_at_least(self, 1, "region_hidden", "cell_hidden", "cell_channels", "critic_hidden", "option_timeout")
 
 
 @dataclasses.dataclass
 class TeacherConfig:
     """Imitation of the tabular H-MARS teacher: behaviour cloning, then DAgger rounds."""
 
-    envs: int = fld(48, "environments per teacher rollout (one H-MARS replan per env and step)")
+    envs: int = fld(64, "environments per teacher rollout (one H-MARS replan per env and step)")
     steps: int = fld(300, "steps per teacher rollout (one episode at the default max_steps)")
-    region_every: int = fld(2, "keep the region-level sample of one step in this many (images are large)")
+    region_every: int = fld(4, "keep the region-level sample of one step in this many (images are large: they dominate cloning time)")
     bc_epochs: int = fld(8, "passes over the data per cloning round")
-    dagger_rounds: int = fld(3, "rounds where the learner's team drives (both levels) and the teacher labels what it visits")
+    dagger_rounds: int = fld(4, "rounds where the learner's team drives (both levels) and the teacher labels what it visits")
     dagger_beta: float = fld(0.5, "probability the teacher, not the learner, acts in a DAgger round")
-    dagger_epochs: int = fld(4, "passes over the aggregated data after each DAgger round")
+    dagger_epochs: int = fld(4, "epochs after each DAgger round (over what dagger_epoch_size says)")
+    dagger_epoch_size: Literal["aggregate", "round"] = fld(
+        "aggregate", "what a DAgger epoch visits: all the aggregated data (its cost grows with every round), "
+                     "or a random sample of one round's size from it (the same cost every round)")
     batch_size: int = fld(256, "minibatch size of cloning")
     lr: float = fld(1e-3, "Adam learning rate of cloning")
     workers: int = fld(2, "processes generating teacher data in parallel")

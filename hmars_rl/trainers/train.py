@@ -44,12 +44,20 @@ def spec_from_dict(d: dict):
     return TeamSpec(**{**d, "agent_groups": tuple(d["agent_groups"])})
 
 
+def policy_config_of(payload: dict) -> PolicyConfig:
+    """The network sizes a checkpoint was trained with. Checkpoints written before
+    ``cell_channels`` existed had the cell convolutions' old fixed width, 8."""
+    sizes = dict(payload["config"]["train"]["policy"])
+    sizes.setdefault("cell_channels", 8)
+    return from_dict(PolicyConfig, sizes)
+
+
 def load_policy(path: str | Path):
     """The team of a checkpoint (``weights_only`` load; a clear error for a damaged or foreign file)."""
     payload = load_checkpoint(path)
     try:
         spec = spec_from_dict(payload["spec"])
-        policy = build_policy(spec, from_dict(PolicyConfig, payload["config"]["train"]["policy"]), 0)
+        policy = build_policy(spec, policy_config_of(payload), 0)
         policy.load_state_dict(payload["policy"])
     except (KeyError, TypeError, RuntimeError) as exc:
         raise CheckpointError(f"{path}: not a team checkpoint of this version ({type(exc).__name__}: "
@@ -193,8 +201,10 @@ def _train(exp, cfg: TrainConfig, env_cfg: EnvConfig, *, resume: bool, progress:
             new = teacher.collect(env_cfg, cfg.train_maps, tc.envs, tc.steps, cfg.seed + 1 + r, tc.region_every,
                                   tc.workers, learner=learner, beta=tc.dagger_beta)
             data = {k: np.concatenate([data[k], new[k]]) for k in data}
+            rounds_held = r + 2  # the teacher's own rollout and r + 1 DAgger rounds, each the same size
             acc = bc.clone(policy, data, pools, epochs=tc.dagger_epochs, batch_size=tc.batch_size, lr=tc.lr,
-                           seed=cfg.seed + 1 + r, log=log, step0=tc.bc_epochs + r * tc.dagger_epochs, progress=bar)
+                           seed=cfg.seed + 1 + r, log=log, step0=tc.bc_epochs + r * tc.dagger_epochs, progress=bar,
+                           epoch_fraction=1.0 / rounds_held if tc.dagger_epoch_size == "round" else 1.0)
         bar.close()
         counters.update(phase="imitation", teacher_samples=int(len(data["cell_action"])), teacher_agreement=acc)
         say("imitation: teacher agreement " + ", ".join(f"{k} {v:.3f}" for k, v in acc.items()))

@@ -1,0 +1,123 @@
+"""Does MAPPO improve on the cloned team? MAPPO variants from one imitation checkpoint, paired.
+
+Each variant resumes the same imitation checkpoint (``RUN/imitation.pt`` of ``hmars train``)
+with its own ``train.ppo`` overrides and trains ``--iterations`` MAPPO iterations through
+``hmars_rl.trainers.train.train``, as ``hmars train --resume`` would. Then the imitation
+checkpoint and every variant's final checkpoint play the same held-out episodes (map, mines and
+seed shared), and each variant is compared with imitation pair by pair
+(:func:`hmars_rl.evaluation.evaluate.compare_to_first`). A variant is written
+``name:field=value,field=value`` over ``train.ppo`` fields, e.g.::
+
+    .venv/bin/python benchmarks/mappo_vs_imitation.py RUN/imitation.pt --iterations 40 \\
+        --variants default: kl_held:kl_decay_iterations=1000000 --json docs/mappo_vs_imitation.json
+
+The training episodes' means (``charts/episode_defused`` on the training maps) are reported per
+block of iterations beside the held-out figures, to show the trend within a run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+
+def parse_variant(text: str) -> tuple[str, dict]:
+    name, _, rest = text.partition(":")
+    overrides = {}
+    for item in filter(None, rest.split(",")):
+        key, eq, value = item.partition("=")
+        if not eq:
+            raise SystemExit(f"variant {text!r}: expected field=value, got {item!r}")
+        overrides[key] = yaml.safe_load(value)
+    return name, overrides
+
+
+def run_variant(imitation: str, work: Path, name: str, overrides: dict, iterations: int) -> tuple[str, list]:
+    """MAPPO from the imitation checkpoint with ``overrides``; the final checkpoint and the
+    per-iteration training-episode means of defused mines."""
+    from hmars_rl.config import from_dict
+    from hmars_rl.experiment import ExperimentConfig
+    from hmars_rl.trainers.checkpoint import load_checkpoint, save_checkpoint
+    from hmars_rl.trainers.train import train
+
+    payload = load_checkpoint(imitation)
+    if payload["counters"]["phase"] != "imitation":
+        raise SystemExit(f"{imitation}: phase {payload['counters']['phase']!r}, need an imitation checkpoint")
+    cfg = dict(payload["config"])
+    cfg["train"] = {**cfg["train"], "name": name, "runs_dir": str(work), "keep_checkpoints": 1,
+                    "checkpoint_every": max(1, iterations)}
+    cfg["train"]["ppo"] = {**cfg["train"]["ppo"], **overrides, "iterations": iterations}
+    cfg["train"]["eval"] = {**cfg["train"]["eval"], "maps": 0}
+    exp = from_dict(ExperimentConfig, cfg)  # validated: a bad override names its field
+    payload["config"] = cfg
+    save_checkpoint(work / name / "checkpoints" / f"ckpt_{payload['counters']['teacher_samples']}.pt",
+                    {k: v for k, v in payload.items() if k != "versions"})
+    result = train(exp, resume=True, progress=True, say=lambda m: None)
+    return str(result["checkpoint"]), _episode_means(work / name)
+
+
+def _episode_means(run: Path) -> list[float]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    values: dict[int, float] = {}
+    for f in sorted(run.glob("events.out.tfevents.*")):
+        acc = EventAccumulator(str(f))
+        acc.Reload()
+        if "charts/episode_defused" in acc.Tags()["scalars"]:
+            values.update({e.step: e.value for e in acc.Scalars("charts/episode_defused")})
+    return [values[k] for k in sorted(values)]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("imitation", help="an imitation checkpoint (RUN/imitation.pt of hmars train)")
+    ap.add_argument("--variants", nargs="+", default=["default:"], help="name:field=value,... over train.ppo")
+    ap.add_argument("--iterations", type=int, default=40)
+    ap.add_argument("--maps", type=int, default=50, help="held-out maps of the paired evaluation")
+    ap.add_argument("--blocks", type=int, default=4, help="blocks of iterations for the training trend")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+
+    import numpy as np
+
+    from hmars_rl.evaluation.evaluate import evaluate, format_comparison
+    from hmars_rl.trainers.train import env_of_checkpoint
+
+    variants = [parse_variant(v) for v in args.variants]
+    work = Path(tempfile.mkdtemp(prefix="mappo_vs_bc_"))
+    runs = {}
+    for name, overrides in variants:
+        t0 = time.perf_counter()
+        ckpt, trend = run_variant(args.imitation, work, name, overrides, args.iterations)
+        blocks = [float(np.mean(b)) for b in np.array_split(np.asarray(trend), args.blocks) if len(b)]
+        runs[name] = {"overrides": overrides, "checkpoint": ckpt, "train_s": time.perf_counter() - t0,
+                      "train_episode_defused_by_block": blocks}
+        print(f"{name}: trained {runs[name]['train_s']:.0f} s; training episodes' defused by block "
+              + ", ".join(f"{b:.2f}" for b in blocks), flush=True)
+    checkpoints = [args.imitation] + [r["checkpoint"] for r in runs.values()]
+    report = evaluate(env_of_checkpoint(args.imitation), checkpoints, n_maps=args.maps, planners=["learned"])
+    names = {args.imitation: "imitation", **{r["checkpoint"]: n for n, r in runs.items()}}
+    lines = ["| team | defused | confirmed | defused - imitation (paired) |", "|---|---|---|---|"]
+    for c in checkpoints:
+        row = report["per_seed"][c]["learned"]
+        d = report["versus_first"].get(c, {}).get("defused")
+        diff = f"{d['mean']:+.2f} [{d['ci95'][0]:+.2f}, {d['ci95'][1]:+.2f}]" if d else ""
+        fmt = lambda v: f"{v['mean']:.2f} [{v['ci95'][0]:.2f}, {v['ci95'][1]:.2f}]"  # noqa: E731
+        lines.append(f"| {names[c]} | {fmt(row['defused'])} | {fmt(row['confirmed'])} | {diff} |")
+    print("\n".join(lines))
+    print(format_comparison(args.imitation, report["versus_first"]))
+    if args.json:
+        out = {"imitation": args.imitation, "iterations": args.iterations, "maps": args.maps, "variants": runs,
+               "per_team": {names[c]: report["per_seed"][c]["learned"] for c in checkpoints},
+               "versus_imitation": {names[c]: v for c, v in report["versus_first"].items()},
+               "when": time.strftime("%Y-%m-%d %H:%M")}
+        Path(args.json).write_text(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()

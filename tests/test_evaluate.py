@@ -1,0 +1,63 @@
+"""The evaluation's statistics: paired differences (against scipy's paired t-test), paired ratios,
+and comparisons that pair episodes by (map, seed), not by their order."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from hmars_rl.evaluation.evaluate import compare_to_first, paired_difference, paired_ratio
+
+
+def test_paired_difference_matches_scipys_paired_t_interval():
+    rng = np.random.default_rng(0)
+    base = rng.poisson(5, 40).astype(float)
+    other = base + rng.normal(0.3, 1.0, 40)
+    got = paired_difference(other, base)
+    ci = stats.ttest_rel(other, base).confidence_interval(0.95)
+    assert got["mean"] == pytest.approx(float(np.mean(other - base)))
+    assert got["ci95"] == pytest.approx([ci.low, ci.high])
+    assert got["n"] == 40
+
+
+def test_pairing_narrows_the_interval_when_maps_differ_in_difficulty():
+    rng = np.random.default_rng(1)
+    difficulty = rng.uniform(0, 8, 50)  # shared by both teams on a map
+    a = difficulty + rng.normal(0, 0.3, 50)
+    b = difficulty + 0.5 + rng.normal(0, 0.3, 50)
+    paired = paired_difference(b, a)
+    lo, hi = paired["ci95"]
+    assert lo > 0  # the 0.5 gain is resolved once the maps cancel out ...
+    unpaired = stats.ttest_ind(b, a).confidence_interval(0.95)
+    assert unpaired.low < 0  # ... and not by two independent intervals
+    assert hi - lo < (unpaired.high - unpaired.low) / 3
+
+
+def test_paired_ratio_is_the_ratio_of_sums_inside_its_bootstrap_interval():
+    num, den = [2.0, 4.0, 6.0, 1.0], [4.0, 4.0, 8.0, 2.0]
+    got = paired_ratio(num, den)
+    assert got["ratio"] == pytest.approx(13 / 18)
+    assert got["ci95"][0] <= got["ratio"] <= got["ci95"][1]
+    assert np.isnan(paired_ratio([1.0], [0.0])["ratio"])
+
+
+def test_comparison_pairs_episodes_by_map_and_seed_not_by_order():
+    def ep(ckpt, m, seed, defused):
+        return {"planner": "learned", "checkpoint": ckpt, "map": m, "seed": seed, "defused": defused, "confirmed": 0.0}
+
+    episodes = [ep("a", "m0", 0, 1.0), ep("a", "m1", 1, 5.0), ep("a", "m2", 2, 3.0),
+                ep("b", "m2", 2, 4.0), ep("b", "m0", 0, 2.0), ep("b", "m1", 1, 6.0),  # shuffled, each +1
+                {"planner": "hmars", "checkpoint": None, "map": "m0", "seed": 0, "defused": 9.0, "confirmed": 9.0}]
+    diff = compare_to_first(episodes, ["a", "b"])["b"]["defused"]
+    assert diff["mean"] == pytest.approx(1.0)
+    assert diff["ci95"] == pytest.approx([1.0, 1.0])  # every pair differs by exactly 1
+    assert diff["n"] == 3
+
+
+def test_a_bad_temperature_is_refused_with_its_value(capsys):
+    from hmars_rl.cli import main
+
+    assert main(["eval", "checkpoints/default.pt", "--temperature", "0", "--episodes", "1", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "temperature: must be > 0" in err and "got 0.0" in err

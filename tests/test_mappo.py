@@ -1,0 +1,58 @@
+"""MAPPO's update moves each policy towards the actions its advantages favour (a sign check that
+can fail), and leaves the actors alone during the critic warm-up."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from hmars_rl.envs.core import SearchCore
+from hmars_rl.envs.factory import make_worlds
+from hmars_rl.policies.team import TeamSpec
+from hmars_rl.trainers.mappo import MAPPOTrainer
+from hmars_rl.trainers.train import build_policy
+
+from .test_trainers import tiny
+
+
+def make_trainer(**ppo):
+    exp = tiny("/nonexistent", envs=4, rollout_steps=24, minibatch_size=48, kl_coef=0.0, entropy_coef=0.0,
+               critic_warmup_iterations=1, **ppo)
+    core = SearchCore(exp.env, make_worlds(exp.env, 1), exp.train.ppo.envs)
+    policy = build_policy(TeamSpec.of(core), exp.train.policy, 0)
+    return MAPPOTrainer(policy, core, exp.train.ppo, seed=0)
+
+
+def log_probs(trainer, group: str, level: str, td) -> torch.Tensor:
+    key = ("agents",) if level == "cell" else ()
+    with torch.no_grad():
+        logits = trainer._logits(trainer.policy, group, level, td)
+    return torch.log_softmax(logits, -1).gather(-1, td[key + ("action",)][..., None].long())[..., 0]
+
+
+@pytest.mark.parametrize("level", ["cell", "region"])
+def test_an_update_raises_the_log_probability_of_advantaged_actions(level):
+    trainer = make_trainer()
+    ro = trainer.collectors.collect()
+    batches = {g: trainer._cell_batch(ro, g) if level == "cell" else trainer._region_batch(ro, g)
+               for g in trainer.policy.spec.groups}
+    before = {g: log_probs(trainer, g, level, td) for g, td in batches.items() if td is not None}
+    trainer.update(ro, iteration=1, log=lambda *a: None)  # past the warm-up: actors train
+    key = ("agents",) if level == "cell" else ()
+    for g, lp in before.items():
+        adv = batches[g][key + ("advantage",)][..., 0]
+        adv = (adv - adv.mean(0)) / adv.std(0).clamp_min(1e-8)  # what MAPPOLoss weighs the ratio by
+        change = log_probs(trainer, g, level, batches[g]) - lp
+        assert float(change.abs().max()) > 0, g  # the actor moved ...
+        assert float((change * adv).sum()) > 0, g  # ... towards the advantaged actions
+
+
+def test_the_critic_warm_up_leaves_the_actors_unchanged():
+    trainer = make_trainer()
+    ro = trainer.collectors.collect()
+    actors = {k: v.clone() for k, v in trainer.policy.state_dict().items() if "critic" not in k}
+    critics = {k: v.clone() for k, v in trainer.policy.state_dict().items() if "critic" in k}
+    trainer.update(ro, iteration=0, log=lambda *a: None)
+    after = trainer.policy.state_dict()
+    assert all(torch.equal(v, after[k]) for k, v in actors.items())
+    assert any(not torch.equal(v, after[k]) for k, v in critics.items())
