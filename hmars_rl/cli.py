@@ -228,7 +228,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     steps = args.steps or (ev.steps if ev else 300)
     report = evaluate(env, args.checkpoint, maps=args.map, n_maps=args.episodes, steps=steps,
                       heldout_seed=ev.heldout_seed if ev else 100000, workers=args.workers, greedy=args.greedy,
-                      temperature=args.temperature,
+                      temperature=args.temperature, repeats=args.repeats,
                       planners=args.planners, progress=not args.quiet)
     if report["summary"]:
         print(format_table(report["summary"]))
@@ -280,6 +280,8 @@ def _add_learning_parsers(sub) -> None:
     p.add_argument("--map", nargs="+", default=None,
                    help="named maps (default: held-out procedural maps like the training ones)")
     p.add_argument("--episodes", type=int, default=50, help="episodes (maps, or seeds per named map)")
+    p.add_argument("--repeats", type=int, default=1,
+                   help="episodes per held-out procedural map (other mines each time; tighter paired comparisons)")
     p.add_argument("--steps", type=int, default=None, help="time budget per episode (default: train.eval.steps)")
     p.add_argument("--workers", type=int, default=2, help="worker processes")
     p.add_argument("--greedy", action="store_true",

@@ -184,7 +184,7 @@ def test_hmars_eval_aggregates_checkpoints_across_seeds(sweep, tmp_path, capsys)
     assert main(["eval", *out["checkpoints"], "--episodes", "2", "--steps", "30", "--workers", "1", "--quiet",
                  "--planners", "learned", "hmars", "--json", str(path)]) == 0
     text = capsys.readouterr().out
-    assert "across 2 seeds" in text
+    assert "mean of 2 runs (seeds)" in text
     report = json.loads(path.read_text())
     assert len(report["per_seed"]) == 2 and report["across_seeds"]["seeds"] == 2
     first, second = out["checkpoints"]

@@ -61,3 +61,18 @@ def test_a_bad_temperature_is_refused_with_its_value(capsys):
     assert main(["eval", "checkpoints/default.pt", "--temperature", "0", "--episodes", "1", "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "temperature: must be > 0" in err and "got 0.0" in err
+
+
+def test_repeats_play_each_held_out_map_with_other_seeds_and_are_refused_on_named_maps():
+    from hmars_rl.envs.config import EnvConfig
+    from hmars_rl.errors import ConfigError
+    from hmars_rl.evaluation.evaluate import evaluate
+
+    env = EnvConfig()
+    env.map.height = env.map.width = 24
+    env.observation.global_size = 12
+    report = evaluate(env, "unused.pt", n_maps=2, repeats=2, steps=3, planners=["random"], workers=1, progress=False)
+    played = sorted((e["map"], e["seed"]) for e in report["episodes"])
+    assert played == [("procedural+0", 0), ("procedural+0", 2), ("procedural+1", 1), ("procedural+1", 3)]
+    with pytest.raises(ConfigError, match="repeats: 2"):
+        evaluate(env, "unused.pt", maps=["Boston_0_256"], n_maps=1, repeats=2, planners=["random"], workers=1)

@@ -98,9 +98,11 @@ def compare_to_first(episodes: list[dict], checkpoints: Sequence[str]) -> dict:
 
 def evaluate(env_config: EnvConfig, checkpoint: str | Sequence[str], *, maps: Optional[Sequence[str]] = None,
              n_maps: int = 50, heldout_seed: int = 100000, steps: int = 300, planners: Sequence[str] = EVAL_PLANNERS,
-             workers: int = 2, greedy: bool = False, temperature: float = 1.0, progress: bool = True) -> dict:
+             workers: int = 2, greedy: bool = False, temperature: float = 1.0, repeats: int = 1,
+             progress: bool = True) -> dict:
     """Evaluate ``checkpoint`` on named maps (``maps``, one episode each per seed 0..n_maps-1) or on
-    ``n_maps`` held-out procedural maps (map seeds ``heldout_seed + i``, episode seed i).
+    ``n_maps`` held-out procedural maps (map seeds ``heldout_seed + i``, episode seeds
+    ``i + n_maps * j`` for ``j < repeats``: other mines and choices on the same map).
 
     Several checkpoints (the runs of ``hmars train --seeds``) each play the learned team on the
     same episodes, the tabular planners play them once; the summary then also holds
@@ -110,6 +112,7 @@ def evaluate(env_config: EnvConfig, checkpoint: str | Sequence[str], *, maps: Op
         (seeded by the episode seed): the argmax of a cloned policy can lock into a loop, and
         the shipped checkpoint defuses fewer mines greedy than sampled (docs/BENCHMARKS.md).
     :param temperature: of the learned team's sampled choices (1: the policy as trained).
+    :param repeats: episodes per procedural map; the ratios' bootstrap then resamples episodes.
     """
     from tqdm import tqdm
 
@@ -119,7 +122,10 @@ def evaluate(env_config: EnvConfig, checkpoint: str | Sequence[str], *, maps: Op
         episodes = [(env_config, m, 0, s) for m in maps for s in range(n_maps)]
     else:
         held = dataclasses.replace(env_config, map=dataclasses.replace(env_config.map, seed=heldout_seed))
-        episodes = [(held, None, i, i) for i in range(n_maps)]
+        episodes = [(held, None, i, i + n_maps * j) for i in range(n_maps) for j in range(repeats)]
+    if repeats < 1 or (maps and repeats != 1):
+        raise ConfigError(f"repeats: {repeats} episodes per procedural map; must be >= 1, and 1 with named maps "
+                          f"(their --episodes are already seeds per map), got maps {list(maps or [])}")
     if not temperature > 0:
         raise ConfigError(f"temperature: must be > 0 (greedy is the argmax), got {temperature}")
     t = 0.0 if greedy else float(temperature)
@@ -184,7 +190,7 @@ def format_seeds_table(per_seed: dict, across: dict) -> str:
         r = s["learned"]
         lines.append(f"| {c} | {fmt(r['confirmed'])} | {fmt(r['defused'])} | "
                      f"{fmt(r[ratio], 'ratio') if ratio else '-'} |")
-    lines.append(f"| **across {across['seeds']} seeds** | {fmt(across['confirmed'])} | {fmt(across['defused'])} | "
+    lines.append(f"| **mean of {across['seeds']} runs (seeds)** | {fmt(across['confirmed'])} | {fmt(across['defused'])} | "
                  f"{fmt(across[ratio], 'ratio') if ratio else '-'} |")
     return "\n".join(lines)
 
