@@ -118,16 +118,16 @@ def evaluate(env_config: EnvConfig, checkpoint: str | Sequence[str], *, maps: Op
 
     checkpoints = [checkpoint] if isinstance(checkpoint, str) else list(checkpoint)
     runs = [(p, c) for p in planners for c in (checkpoints if p == "learned" else checkpoints[:1])]
-    if maps:
-        episodes = [(env_config, m, 0, s) for m in maps for s in range(n_maps)]
-    else:
-        held = dataclasses.replace(env_config, map=dataclasses.replace(env_config.map, seed=heldout_seed))
-        episodes = [(held, None, i, i + n_maps * j) for i in range(n_maps) for j in range(repeats)]
     if repeats < 1 or (maps and repeats != 1):
         raise ConfigError(f"repeats: {repeats} episodes per procedural map; must be >= 1, and 1 with named maps "
                           f"(their --episodes are already seeds per map), got maps {list(maps or [])}")
     if not temperature > 0:
         raise ConfigError(f"temperature: must be > 0 (greedy is the argmax), got {temperature}")
+    if maps:
+        episodes = [(env_config, m, 0, s) for m in maps for s in range(n_maps)]
+    else:
+        held = dataclasses.replace(env_config, map=dataclasses.replace(env_config.map, seed=heldout_seed))
+        episodes = [(held, None, i, i + n_maps * j) for i in range(n_maps) for j in range(repeats)]
     t = 0.0 if greedy else float(temperature)
     jobs = [(env, m, off, p, s, steps, c, t) for env, m, off, s in episodes for p, c in runs]
     with cf.ProcessPoolExecutor(max_workers=workers) as pool:
