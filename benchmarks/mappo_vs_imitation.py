@@ -42,21 +42,16 @@ def run_variant(imitation: str, work: Path, name: str, overrides: dict, iteratio
     per-iteration training-episode means of defused mines."""
     from hmars_rl.config import from_dict
     from hmars_rl.experiment import ExperimentConfig
-    from hmars_rl.trainers.checkpoint import load_checkpoint, save_checkpoint
-    from hmars_rl.trainers.train import train
+    from hmars_rl.trainers.checkpoint import load_checkpoint
+    from hmars_rl.trainers.train import start_from_imitation, train
 
-    payload = load_checkpoint(imitation)
-    if payload["counters"]["phase"] != "imitation":
-        raise SystemExit(f"{imitation}: phase {payload['counters']['phase']!r}, need an imitation checkpoint")
-    cfg = dict(payload["config"])
+    cfg = dict(load_checkpoint(imitation)["config"])
     cfg["train"] = {**cfg["train"], "name": name, "runs_dir": str(work), "keep_checkpoints": 1,
                     "checkpoint_every": max(1, iterations)}
     cfg["train"]["ppo"] = {**cfg["train"]["ppo"], **overrides, "iterations": iterations}
     cfg["train"]["eval"] = {**cfg["train"]["eval"], "maps": 0}
     exp = from_dict(ExperimentConfig, cfg)  # validated: a bad override names its field
-    payload["config"] = cfg
-    save_checkpoint(work / name / "checkpoints" / f"ckpt_{payload['counters']['teacher_samples']}.pt",
-                    {k: v for k, v in payload.items() if k != "versions"})
+    start_from_imitation(imitation, work / name, cfg)
     result = train(exp, resume=True, progress=True, say=lambda m: None)
     return str(result["checkpoint"]), _episode_means(work / name)
 
@@ -103,11 +98,11 @@ def main() -> None:
     report = evaluate(env_of_checkpoint(args.imitation), checkpoints, n_maps=args.maps, planners=["learned"])
     names = {args.imitation: "imitation", **{r["checkpoint"]: n for n, r in runs.items()}}
     lines = ["| team | defused | confirmed | defused - imitation (paired) |", "|---|---|---|---|"]
+    fmt = lambda v, sign="": f"{v['mean']:{sign}.2f} [{v['ci95'][0]:{sign}.2f}, {v['ci95'][1]:{sign}.2f}]"  # noqa: E731
     for c in checkpoints:
         row = report["per_seed"][c]["learned"]
         d = report["versus_first"].get(c, {}).get("defused")
-        diff = f"{d['mean']:+.2f} [{d['ci95'][0]:+.2f}, {d['ci95'][1]:+.2f}]" if d else ""
-        fmt = lambda v: f"{v['mean']:.2f} [{v['ci95'][0]:.2f}, {v['ci95'][1]:.2f}]"  # noqa: E731
+        diff = fmt(d, "+") if d else ""
         lines.append(f"| {names[c]} | {fmt(row['defused'])} | {fmt(row['confirmed'])} | {diff} |")
     print("\n".join(lines))
     print(format_comparison(args.imitation, report["versus_first"]))

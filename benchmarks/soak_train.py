@@ -115,15 +115,9 @@ def main() -> None:
     cfg.write_text(yaml.safe_dump(exp))
     cmd = [sys.executable, "-m", "hmars_rl.cli", "train", "--config", str(cfg), "--quiet"]
     if args.after_imitation:
-        from hmars_rl.trainers.checkpoint import load_checkpoint, save_checkpoint
+        from hmars_rl.trainers.train import start_from_imitation
 
-        payload = load_checkpoint(args.after_imitation)
-        if payload["counters"]["phase"] != "imitation":
-            raise SystemExit(f"{args.after_imitation}: phase {payload['counters']['phase']!r}, need an imitation checkpoint")
-        payload["config"] = exp  # the same env and networks (checked on resume); this soak's iterations
-        n = payload["counters"]["teacher_samples"]
-        save_checkpoint(work / "soak" / "checkpoints" / f"ckpt_{n}.pt",
-                        {k: v for k, v in payload.items() if k != "versions"})
+        start_from_imitation(args.after_imitation, work / "soak", exp)  # this soak's iterations
         (work / "soak" / "imitation.pt").write_bytes(b"")  # marks the phase for the sampler
         cmd.append("--resume")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

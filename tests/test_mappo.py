@@ -1,5 +1,6 @@
-"""MAPPO's update moves each policy towards the actions its advantages favour (a sign check that
-can fail), and leaves the actors alone during the critic warm-up."""
+"""MAPPO: TorchRL's loss is PPO's clipped surrogate on standardised advantages, the update moves
+each policy towards the actions its advantages favour (a sign check that can fail), and the
+critic warm-up leaves the actors alone."""
 
 from __future__ import annotations
 
@@ -56,3 +57,32 @@ def test_the_critic_warm_up_leaves_the_actors_unchanged():
     after = trainer.policy.state_dict()
     assert all(torch.equal(v, after[k]) for k, v in actors.items())
     assert any(not torch.equal(v, after[k]) for k, v in critics.items())
+
+
+@pytest.mark.parametrize("level", ["cell", "region"])
+def test_the_loss_is_the_clipped_surrogate_on_standardised_advantages(level):
+    trainer = make_trainer()
+    ro = trainer.collectors.collect()
+    with torch.no_grad():  # move the policy off the behaviour one, so ratios differ from 1
+        gen = torch.Generator().manual_seed(1)
+        for p in trainer.policy.parameters():
+            p.add_(0.05 * torch.randn(p.shape, generator=gen))
+    g = "drones"
+    td = trainer._cell_batch(ro, g) if level == "cell" else trainer._region_batch(ro, g)
+    out = trainer.losses[(g, level)](td)
+    key = ("agents",) if level == "cell" else ()
+    adv = td[key + ("advantage",)][..., 0]
+    adv = (adv - adv.mean(0)) / adv.std(0).clamp_min(1e-6)  # per agent for the cell level (MAPPOLoss's exclude dim)
+    logits = trainer._logits(trainer.policy, g, level, td)
+    lp = torch.log_softmax(logits, -1).gather(-1, td[key + ("action",)][..., None].long())[..., 0]
+    ratio = (lp - td[key + ("action_log_prob",)]).exp()
+    eps = trainer.cfg.clip_epsilon
+    mine = -torch.min(ratio * adv, ratio.clamp(1 - eps, 1 + eps) * adv).mean()
+    assert float((ratio.detach() - 1).abs().max()) > 0.01
+    grads = []
+    for loss in (out["loss_objective"], mine):
+        trainer.opt.zero_grad()
+        loss.backward(retain_graph=True)
+        grads.append(torch.cat([p.grad.flatten() for p in trainer.policy.parameters() if p.grad is not None]))
+    assert float(out["loss_objective"].detach()) == pytest.approx(float(mine.detach()), rel=1e-4, abs=1e-6)
+    assert torch.allclose(grads[0], grads[1], rtol=1e-3, atol=1e-6)

@@ -71,6 +71,23 @@ def test_checkpoint_from_before_cell_channels_loads_with_the_old_width(straight,
         assert torch.equal(v, loaded.state_dict()[k]), k
 
 
+def test_mappo_starts_from_an_imitation_checkpoint_in_a_new_run(straight, tmp_path):
+    from pathlib import Path
+
+    from hmars_rl.config import to_dict
+    from hmars_rl.trainers.train import start_from_imitation
+
+    exp = tiny(tmp_path, name="b")
+    imitation = Path(straight["run"]) / "imitation.pt"
+    start_from_imitation(imitation, tmp_path / "b", to_dict(exp))
+    result = train(exp, resume=True, progress=False, say=lambda m: None)
+    counters = load_checkpoint(result["checkpoint"])["counters"]
+    assert counters["iteration"] == exp.train.ppo.iterations
+    assert counters["teacher_samples"] == load_checkpoint(imitation)["counters"]["teacher_samples"]  # no new imitation
+    with pytest.raises(CheckpointError, match="need an imitation checkpoint"):
+        start_from_imitation(straight["checkpoint"], tmp_path / "c", to_dict(exp))
+
+
 def test_training_logs_the_named_metrics(straight):
     last = straight["last"]
     for tag in ("charts/SPS", "timers/rollout_s", "losses/humans/cell_loss_critic", "charts/humans/cell_clip_fraction",

@@ -65,6 +65,18 @@ def load_policy(path: str | Path):
     return policy
 
 
+def start_from_imitation(imitation: str | Path, run: Path, config: dict) -> Path:
+    """Put imitation checkpoint ``imitation`` (``RUN/imitation.pt`` of ``hmars train``) into the
+    empty run folder ``run`` under ``config`` (a dict of the experiment: the same env and networks,
+    checked on resume; other MAPPO settings free), so ``--resume`` starts MAPPO from it."""
+    payload = load_checkpoint(imitation)
+    if payload["counters"]["phase"] != "imitation":
+        raise CheckpointError(f"{imitation}: phase {payload['counters']['phase']!r}, need an imitation checkpoint")
+    payload["config"] = config
+    return save_checkpoint(run / "checkpoints" / f"ckpt_{payload['counters']['teacher_samples']}.pt",
+                           {k: v for k, v in payload.items() if k != "versions"})
+
+
 def env_of_checkpoint(path: str | Path) -> EnvConfig:
     return from_dict(EnvConfig, load_checkpoint(path)["config"]["env"])
 
