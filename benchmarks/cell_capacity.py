@@ -47,12 +47,9 @@ def main() -> None:
     from hmars_rl.trainers.config import PolicyConfig
 
     exp = load_config(args.config)
-    env, tc, n_maps = exp.env, exp.train.teacher, exp.train.train_maps
+    env, tc = exp.env, exp.train.teacher
     torch.set_num_threads(exp.train.threads)
-    parts = {}
-    for split, envs, seed in (("train", args.train_envs, 0), ("val", args.val_envs, 99)):
-        raw = teacher.collect(env, n_maps, envs, tc.steps, seed, tc.region_every, tc.workers)
-        parts[split] = {k: torch.from_numpy(v) for k, v in raw.items() if k.startswith("cell_")}
+    parts = teacher.two_rollouts(exp, args.train_envs, args.val_envs, "cell")
     spec = TeamSpec.of(SearchCore(env, make_worlds(env, 1), 1))
     results = []
     for width in args.widths:

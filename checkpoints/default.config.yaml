@@ -86,6 +86,7 @@ train:
     dagger_rounds: 4
     dagger_beta: 0.5
     dagger_epochs: 4
+    dagger_epoch_size: aggregate
     batch_size: 256
     lr: 0.001
     workers: 2

@@ -245,19 +245,55 @@ def test_observation_shapes_and_regional_mass(small_world):
     assert np.allclose(per_region[0].numpy(), ref, atol=1e-5)
 
 
-def test_region_mean_entropy_matches_a_loop_over_regions(small_world):
+def test_region_information_matches_bayes_in_a_loop_over_regions(small_world):
+    """The drones' region objective: per cell H(p) - E[H(posterior)] of one drone reading, by
+    scipy's entropy and Bayes' rule written out, summed over each region."""
     from scipy.stats import entropy
 
     core = make_core(short_config(), 2, worlds=[small_world])
     core.reset(seed=0)
     run(core, 6)  # readings make the belief uneven
-    got = core.region_mean_entropy()
-    p = core.belief[1, : core.HW].numpy()[small_world.grid.free.reshape(-1)]
+    got = core.region_information()
+    pd, pfa = core.config.drones.pd, core.config.drones.pfa
+    p = core.belief[1, : core.HW].numpy().astype(np.float64)[small_world.grid.free.reshape(-1)]
     region = small_world.finest.region_of_cell
+
+    def gain(q):
+        yes = pd * q + pfa * (1 - q)
+        after = [(yes, pd * q / yes), (1 - yes, (1 - pd) * q / (1 - yes))]
+        return entropy([q, 1 - q], base=2) - sum(w * entropy([r, 1 - r], base=2) for w, r in after if w > 0)
+
+    assert got.shape == (2, core.max_regions)
     for k in range(small_world.finest.n_regions):
-        cells = p[region == k]
-        want = np.mean([entropy([q, 1 - q], base=2) for q in cells])
-        assert float(got[1, k]) == pytest.approx(want, abs=1e-5), k
+        want = sum(gain(q) for q in p[region == k])
+        assert float(got[1, k]) == pytest.approx(want, rel=1e-4, abs=1e-5), k
+
+
+def test_mates_goals_show_the_goals_of_the_other_agents_of_the_group(small_world):
+    """Agent a's channel counts, per cell, the *other* agents of its group heading for the cell's
+    region (a block-mean loop reference); its own goal and the other group's never show."""
+    cfg = short_config()
+    core = make_core(cfg, 1, worlds=[small_world])
+    core.reset(seed=0)
+    n = small_world.finest.n_regions
+    assert [core.agent_group[a] for a in range(core.A)] == ["drones", "drones", "humans", "humans"]
+    core.goal_region[0] = torch.tensor([0, n - 1, 1 % n, -1])
+    got = core.mates_goals()[0].numpy()
+    g = cfg.observation.global_size
+    region = core.grid_view(core.region)[0].numpy()
+    h, w = region.shape
+    for a in range(core.A):
+        heading = np.zeros((h, w))
+        for m in range(core.A):
+            if m != a and core.agent_group[m] == core.agent_group[a] and core.goal_region[0, m] >= 0:
+                heading += region == int(core.goal_region[0, m])
+        want = np.array([[heading[i * h // g : -(-(i + 1) * h // g), j * w // g : -(-(j + 1) * w // g)].mean()
+                          for j in range(g)] for i in range(g)])
+        np.testing.assert_allclose(got[a], want, atol=1e-6)
+    assert got[2].sum() == 0  # human 0's mate has no goal, and the drones' goals are not its group's
+    assert got[3].sum() > 0 and got[0].sum() > 0 and got[1].sum() > 0
+    _, regional = core.observe_images()
+    np.testing.assert_array_equal(regional[0, :, 2].numpy(), got)
 
 
 def test_planner_view_shares_memory_and_hides_mines(small_world):

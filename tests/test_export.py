@@ -161,6 +161,9 @@ def test_manifest_follows_the_simulator(exported):
                                                                              world.finest.n_regions + PAD)
     assert sizes["image_channels"] == core.GLOBAL_CHANNELS + core.REGIONAL_CHANNELS
     assert sizes["window_channels"] == core.WINDOW_CHANNELS
+    assert [c["name"] for c in manifest["observations"]["images"]] == list(core.IMAGE_LAYOUT)
+    ranges = {c["name"]: c["range"] for c in manifest["observations"]["images"]}
+    assert ranges["mates_goals"] == [0.0, 1.0] and ranges["region_information"] == [0.0, None]  # pairs; map-bound
 
 
 def test_manifest_validates_against_its_schema_and_catches_edits(exported):
@@ -234,7 +237,7 @@ def test_reference_client_plays_like_the_torch_controller(exported):
     for _ in range(14):
         sim = sim_state(core)
         obs = core.observe()
-        images = ref["images"](sim, team.arrays, g, env.drones.count)
+        images = ref["images"](sim, team.arrays, g, env.drones.count, team.goal, team.drone_sensor)
         np.testing.assert_allclose(images, torch.cat([obs["global"], obs["regional"]], 2)[0].numpy(), atol=1e-5)
         timeouts += int((team.age >= team.manifest["options"]["timeout"]).sum())
         actions = team.act(sim)

@@ -71,6 +71,28 @@ def test_checkpoint_from_before_cell_channels_loads_with_the_old_width(straight,
         assert torch.equal(v, loaded.state_dict()[k]), k
 
 
+def test_checkpoint_observing_other_image_channels_is_refused_naming_both_layouts(straight, tmp_path):
+    """Same channel count, other meaning (a checkpoint of the first layout): refused, not loaded silently."""
+    from pathlib import Path
+
+    from hmars_rl.config import to_dict
+    from hmars_rl.envs.core import SearchCore
+    from hmars_rl.trainers.train import FIRST_IMAGE_LAYOUT, start_from_imitation
+
+    payload = load_checkpoint(straight["checkpoint"])
+    del payload["spec"]["image_layout"]  # what a checkpoint of the earlier version says
+    path = save_checkpoint(tmp_path / "old.pt", {k: v for k, v in payload.items() if k != "versions"})
+    assert len(FIRST_IMAGE_LAYOUT) == len(SearchCore.IMAGE_LAYOUT)
+    with pytest.raises(CheckpointError, match="region_entropy") as err:
+        load_policy(path)
+    assert "region_information" in str(err.value) and "retrain" in str(err.value)
+    imitation = load_checkpoint(Path(straight["run"]) / "imitation.pt")
+    del imitation["spec"]["image_layout"]
+    old = save_checkpoint(tmp_path / "old_imitation.pt", {k: v for k, v in imitation.items() if k != "versions"})
+    with pytest.raises(CheckpointError, match="region_entropy"):
+        start_from_imitation(old, tmp_path / "d", to_dict(tiny(tmp_path, name="d")))
+
+
 def test_mappo_starts_from_an_imitation_checkpoint_in_a_new_run(straight, tmp_path):
     from pathlib import Path
 

@@ -103,6 +103,10 @@ class SearchCore:
     :param batch_size: number of environments B.
     """
 
+    #: The channels of the region policy's images, ``global`` then ``regional`` (see :meth:`observe`);
+    #: saved with checkpoints, so that a team trained on another layout is refused.
+    IMAGE_LAYOUT = ("belief", "obstacles", "drones", "humans", "self",
+                    "region_expected_mines", "region_information", "mates_goals", "self")
     #: Channels of each observation (see :meth:`observe`); the faces' specs read these.
     GLOBAL_CHANNELS, REGIONAL_CHANNELS, WINDOW_CHANNELS, STATE_CHANNELS = 5, 4, 6, 7
 
@@ -497,17 +501,39 @@ class SearchCore:
         out.scatter_add_(1, self.region_slot, per_cell)
         return out[:, : self.max_regions]
 
-    def region_mean_entropy(self) -> torch.Tensor:
-        """(B, max_regions) mean binary entropy of the belief over each region's cells, in bits (0 to 1)."""
-        bits = bel.binary_entropy(self.belief) / math.log(2.0)
-        return self._region_sums(bits) / self.world_region_size[self.world_of_env]
+    def region_information(self) -> torch.Tensor:
+        """(B, max_regions) the drones' region objective: the expected entropy reduction of one drone
+        reading, summed over each region's cells, in bits (H-MARS's phase 2 for drones, ``M_R``)."""
+        d = self.config.drones
+        bits = bel.expected_entropy_reduction(self.belief, d.pd, d.pfa).clamp_min(0.0) / math.log(2.0)
+        return self._region_sums(bits)
+
+    def mates_goals(self) -> torch.Tensor:
+        """(B, A, G, G) per agent, the pooled number of *other* agents of its group whose goal region
+        (``goal_region``, -1: none) holds each cell: what its teammates are heading for.
+
+        The teacher plans the agents of a group in turn and claims each one's region from the next,
+        so a region choice depends on the mates' goals; the region policy sees them here.
+        """
+        B, A = self.B, self.A
+        region = self.region[:, : self.HW]
+        goal = self.goal_region
+        heading = ((region[:, None, :] == goal[:, :, None]) & (goal[:, :, None] >= 0)).float()  # (B, A, HW)
+        pooled = self._pool(heading.view(B, A, self.H, self.W))
+        return torch.einsum("ij,bjgh->bigh", self._mates_matrix(), pooled)
+
+    def _mates_matrix(self) -> torch.Tensor:
+        """(A, A) float: 1 where agents i != j belong to the same group."""
+        same = self.is_drone[:, None] == self.is_drone[None, :]
+        return (same & ~torch.eye(self.A, dtype=torch.bool, device=self.device)).float()
 
     def observe(self) -> dict[str, torch.Tensor]:
         """The PMF-image observations of every agent and the critics' global state.
 
         - ``global`` (B, A, 5, G, G): belief, obstacles, drones, humans, self
-        - ``regional`` (B, A, 4, G, G): expected mines of each cell's region, mean belief entropy
-          (bits per cell) of each cell's region, obstacles, self
+        - ``regional`` (B, A, 4, G, G): expected mines of each cell's region, the drones' expected
+          information of each cell's region (:meth:`region_information`), the goals of the agent's
+          group mates (:meth:`mates_goals`), self
         - ``window`` (B, A, 6, K, K): belief, obstacles/off-map, searched, teammates, goal region,
           progress toward the goal region (:meth:`_goal_progress`)
         - ``action_mask`` (B, A, n_actions) bool
@@ -536,13 +562,13 @@ class SearchCore:
         eye = torch.eye(A, dtype=torch.bool, device=self.device)
         selves = torch.stack([self._agent_maps(eye[a]) for a in range(A)], 1)[:, :, None]
         shared = torch.stack([pooled[:, 0], pooled[:, 1], drones, humans], 1)[:, None].expand(B, A, 4, g, g)
-        per_region = torch.stack([self.region_expected_targets(), self.region_mean_entropy()], 1)  # (B, 2, R)
+        per_region = torch.stack([self.region_expected_targets(), self.region_information()], 1)  # (B, 2, R)
         pad = torch.zeros(B, 2, 1, device=self.device)
         slots = self.region_slot[:, None].expand(B, 2, -1)
         painted = torch.gather(torch.cat([per_region, pad], 2), 2, slots)  # (B, 2, HW + 1)
-        regional = self._pool(painted[:, :, : self.HW].reshape(B, 2, self.H, self.W))
-        regional = torch.cat([regional, pooled[:, 1:2]], 1)[:, None].expand(B, A, 3, g, g)
-        return _stack_channels(shared, selves), _stack_channels(regional, selves)
+        regional = self._pool(painted[:, :, : self.HW].reshape(B, 2, self.H, self.W))[:, None].expand(B, A, 2, g, g)
+        own = torch.cat([self.mates_goals()[:, :, None], selves], 2)
+        return _stack_channels(shared, selves), _stack_channels(regional, own)
 
     def observe_windows(self) -> tuple[torch.Tensor, torch.Tensor]:
         """``window`` (B, A, 6, K, K) and ``action_mask`` (B, A, n_actions): the cell policy's input."""

@@ -37,9 +37,11 @@ class SearchParallelEnv(ParallelEnv):
     def _make_obs_space(self) -> spaces.Dict:
         g, k, c = self.core.config.observation.global_size, self.core.window_size, self.core
         n_mines = float(c.config.targets.n_targets)
+        # A region's information is at most one bit per cell: the largest region bounds it.
+        largest = float(c.world_region_size.max())
         return spaces.Dict({
             "global": spaces.Box(0.0, float(c.A), (c.GLOBAL_CHANNELS, g, g), np.float32),
-            "regional": spaces.Box(0.0, max(n_mines, float(c.A)), (c.REGIONAL_CHANNELS, g, g), np.float32),
+            "regional": spaces.Box(0.0, max(n_mines, float(c.A), largest), (c.REGIONAL_CHANNELS, g, g), np.float32),
             # The progress channel lies in [-1, 1], the others in [0, A].
             "window": spaces.Box(-1.0, float(c.A), (c.WINDOW_CHANNELS, k, k), np.float32),
             "action_mask": spaces.Box(0, 1, (c.n_actions,), np.int8),

@@ -37,7 +37,7 @@ from hmars_rl.world import World
 from hmars_rl.world.grid import MOVE_NAMES, MOVES, n_moves
 
 #: Bump when a tensor, a channel or a manifest field changes meaning.
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: regional channels 6-7 are region_information and mates_goals (were entropy, obstacles)
 #: Default opset: the newest one Unity Sentis reads (7-15); ONNX Runtime and Unreal NNE read it too.
 OPSET = 15
 #: The model property that holds the manifest (as JSON, less ``maps``).
@@ -54,9 +54,12 @@ IMAGE_CHANNELS = (  # (name, observation it comes from, value range, meaning)
     ("self", "global", [0.0, 1.0], "1 on this agent's pixel, 0 elsewhere"),
     ("region_expected_mines", "regional", [0.0, None],
      "pixel mean over its cells of the sum of p over the cell's finest region (0 on obstacles)"),
-    ("region_entropy", "regional", [0.0, 1.0],
-     "pixel mean over its cells of the mean binary entropy of p, in bits, over the cell's finest region"),
-    ("obstacles", "regional", [0.0, 1.0], "the same as image channel 1"),
+    ("region_information", "regional", [0.0, None],
+     "pixel mean over its cells of the expected entropy reduction, in bits, of one drone reading (pd, pfa of "
+     "env_config.drones) summed over the cell's finest region (0 on obstacles; at most the region's cell count)"),
+    ("mates_goals", "regional", [0.0, None],
+     "pixel mean over its cells of the number of other agents of this agent's group whose goal region holds "
+     "the cell (goals as held before this step's region choices; 0 on obstacles)"),
     ("self", "regional", [0.0, 1.0], "the same as image channel 4"),
 )
 WINDOW_CHANNELS = (
@@ -77,7 +80,8 @@ OPTION_RULES = {
     "on_decision": "goal = chosen region; start_region = region_of_cell at the agent's cell (-1 over an "
                    "obstacle); age = 0",
     "stay": "choosing the current region never arrives: it ends by timeout",
-    "each_step": ["decide the options that are due (region models, images of the current state)",
+    "each_step": ["decide the options that are due (region models, images of the current state, its "
+                  "mates_goals channel from the goals held before these decisions)",
                   "build windows and masks with the new goals; choose every agent's action (cell models)",
                   "age += 1 for every agent", "step the simulator"],
 }
@@ -87,11 +91,13 @@ OPTION_RULES = {
 
 
 def _value_range(name: str, lo_hi: list, env: EnvConfig) -> list[float]:
-    """A channel's [low, high]; an open high end (``None``) is the count it cannot exceed in ``env``."""
-    if lo_hi[1] is not None:
+    """A channel's [low, high]; an open high end (``None``) is the count it cannot exceed in ``env``,
+    or stays ``None`` where the map bounds it (``region_information``: the largest region's cells)."""
+    if lo_hi[1] is not None or name == "region_information":
         return lo_hi
     most = {"drones": env.drones.count, "humans": env.humans.count, "teammates": env.n_agents - 1,
-            "region_expected_mines": env.targets.n_targets}
+            "region_expected_mines": env.targets.n_targets,
+            "mates_goals": max(env.drones.count, env.humans.count) - 1}
     return [lo_hi[0], float(most[name])]
 
 
@@ -121,6 +127,9 @@ def build_manifest(spec, env: EnvConfig, option_timeout: int, max_regions: int, 
                            ("global_size", g, obs.global_size), ("window", k, 2 * obs.window_radius + 1)):
         if net != cfg:
             raise ConfigError(f"{what}: the networks have {net}, the environment config gives {cfg}")
+    if [c[0] for c in IMAGE_CHANNELS] != list(spec.image_layout):
+        raise ConfigError(f"image channels: the team observes {list(spec.image_layout)}, this exporter describes "
+                          f"{[c[0] for c in IMAGE_CHANNELS]}")
     images = [{"index": i, "name": n, "observation": o, "range": _value_range(n, r, env), "meaning": m}
               for i, (n, o, r, m) in enumerate(IMAGE_CHANNELS)]
     window = [{"index": i, "name": n, "range": _value_range(n, r, env), "meaning": m}
@@ -180,7 +189,8 @@ def manifest_schema() -> dict:
     """The JSON Schema (draft 2020-12) of ``export.json`` (version :data:`SCHEMA_VERSION`)."""
     count = {"type": "integer", "minimum": 0}
     pos = {"type": "integer", "minimum": 1}
-    rng = {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2}
+    rng = {"type": "array", "prefixItems": [{"type": "number"}, {"type": ["number", "null"]}], "items": False,
+           "minItems": 2}  # a null high end: bounded by the map, not the config
     text = {"type": "string"}
     dim = {"anyOf": [pos, {"const": "batch"}]}
     tensor = _obj({"name": text, "shape": {"type": "array", "items": dim, "minItems": 1},

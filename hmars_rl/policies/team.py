@@ -37,12 +37,15 @@ class TeamSpec:
     image_channels: int
     state_channels: int
     global_size: int
+    #: The names of the image channels (:attr:`SearchCore.IMAGE_LAYOUT`): the same count can mean
+    #: other channels in another version.
+    image_layout: tuple[str, ...] = SearchCore.IMAGE_LAYOUT
 
     @classmethod
     def of(cls, core: SearchCore) -> "TeamSpec":
         return cls(tuple(core.agent_group), core.n_actions, core.WINDOW_CHANNELS, core.window_size,
                    core.GLOBAL_CHANNELS + core.REGIONAL_CHANNELS, core.STATE_CHANNELS,
-                   core.config.observation.global_size)
+                   core.config.observation.global_size, tuple(core.IMAGE_LAYOUT))
 
     def agents(self, group: str) -> list[int]:
         return [i for i, g in enumerate(self.agent_groups) if g == group]

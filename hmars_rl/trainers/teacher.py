@@ -8,7 +8,9 @@ the step is recorded twice:
   region written to ``core.goal_region``, the action mask, the teacher's action;
 - **region samples** (one step in ``region_every``): the agent's ``global`` + ``regional``
   images (float16), its map, and the teacher's target region (its decision's
-  ``target_region``; the region of the target cell in phases 1 and 3).
+  ``target_region``; the region of the target cell in phases 1 and 3). The images are taken
+  before the step's goals are written, so their mates' goal channel shows the goals held so far
+  (the teacher's of the step before; in DAgger rounds the learner's), as when the controller decides.
 
 In a DAgger round the *learner's whole team* acts (with probability ``1 - beta`` per
 environment and step; the teacher otherwise): its region options and its cell moves, through a
@@ -64,12 +66,9 @@ def rollout(env_config: EnvConfig, map_offsets: list[int], n_envs: int, steps: i
         decisions = [planners[b].plan(views[b]) for b in range(n_envs)]
         teacher_action = torch.tensor([[decisions[b][n].action for n in core.agent_names] for b in range(n_envs)])
         goals = _teacher_regions(decisions, core, agent_regions(core))
-        core.goal_region.copy_(goals)
-        window, mask = core.observe_windows()
-        cell["window"].append(window.numpy().astype(np.float16))
-        cell["mask"].append(mask.numpy())
-        cell["action"].append(teacher_action.numpy())
         if t % region_every == 0:
+            # Observed before this step's goals are written: a mate's goal channel shows the goals
+            # held when the region is chosen, as the controller's images do.
             glob, reg = core.observe_images()
             valid = goals >= 0
             b, a = torch.nonzero(valid, as_tuple=True)
@@ -78,12 +77,19 @@ def rollout(env_config: EnvConfig, map_offsets: list[int], n_envs: int, steps: i
             region["target"].append(goals[b, a].numpy())
             region["agent"].append(a.numpy())
             region["n_regions"].append(region_mask(core)[b].sum(1).numpy())
+        core.goal_region.copy_(goals)
+        window, mask = core.observe_windows()
+        cell["window"].append(window.numpy().astype(np.float16))
+        cell["mask"].append(mask.numpy())
+        cell["action"].append(teacher_action.numpy())
         action = teacher_action
         if ctl is not None:
             core.goal_region.copy_(ctl.options.goal)  # the learner acts towards its own goals
             learner_action = ctl.act().action
             use_learner = torch.from_numpy(rng.random(n_envs) >= beta)[:, None]
             action = torch.where(use_learner, learner_action, teacher_action)
+            # The goals held in the next state (its mates' goal channel) are the driver's.
+            core.goal_region.copy_(torch.where(use_learner, ctl.options.goal, goals))
         res = core.step(action)
         done = res.terminated | res.truncated
         if bool(done.any()):
@@ -133,3 +139,16 @@ def collect(env_config: EnvConfig, n_maps: int, n_envs: int, steps: int, seed: i
     for share, part in zip(shares, parts):
         part["region_world"] = np.asarray(share)[part["region_world"]]
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def two_rollouts(exp, train_envs: int, val_envs: int, level: str, region_every: Optional[int] = None
+                 ) -> dict[str, dict[str, torch.Tensor]]:
+    """One level's teacher data (``level``: ``cell`` or ``region``) from two rollouts of experiment
+    ``exp``'s task, seeded 0 and 99: ``train`` to clone on, ``val`` to measure on."""
+    env, tc = exp.env, exp.train.teacher
+    every = tc.region_every if region_every is None else region_every
+    out = {}
+    for split, envs, seed in (("train", train_envs, 0), ("val", val_envs, 99)):
+        raw = collect(env, exp.train.train_maps, envs, tc.steps, seed, every, tc.workers)
+        out[split] = {k: torch.from_numpy(v) for k, v in raw.items() if k.startswith(f"{level}_")}
+    return out

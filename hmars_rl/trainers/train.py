@@ -38,10 +38,25 @@ def build_policy(spec, cfg: PolicyConfig, seed: int):
         return TeamPolicy(spec, cfg)
 
 
+#: The image channels of checkpoints saved before the layout was recorded (schema 1 of the export).
+FIRST_IMAGE_LAYOUT = ("belief", "obstacles", "drones", "humans", "self",
+                      "region_expected_mines", "region_entropy", "obstacles", "self")
+
+
 def spec_from_dict(d: dict):
     from hmars_rl.policies.team import TeamSpec
 
-    return TeamSpec(**{**d, "agent_groups": tuple(d["agent_groups"])})
+    layout = tuple(d.get("image_layout", FIRST_IMAGE_LAYOUT))
+    return TeamSpec(**{**d, "agent_groups": tuple(d["agent_groups"]), "image_layout": layout})
+
+
+def check_image_layout(spec, path: str | Path) -> None:
+    """:class:`CheckpointError` naming both layouts when a checkpoint's team observes other image channels."""
+    from hmars_rl.envs.core import SearchCore
+
+    if tuple(spec.image_layout) != SearchCore.IMAGE_LAYOUT:
+        raise CheckpointError(f"{path}: the team observes image channels {list(spec.image_layout)}, this version "
+                              f"of hmars_rl builds {list(SearchCore.IMAGE_LAYOUT)}: retrain it (hmars train)")
 
 
 def policy_config_of(payload: dict) -> PolicyConfig:
@@ -57,6 +72,11 @@ def load_policy(path: str | Path):
     payload = load_checkpoint(path)
     try:
         spec = spec_from_dict(payload["spec"])
+    except (KeyError, TypeError) as exc:
+        raise CheckpointError(f"{path}: not a team checkpoint of this version ({type(exc).__name__}: "
+                              f"{str(exc).splitlines()[0][:200]})") from None
+    check_image_layout(spec, path)
+    try:
         policy = build_policy(spec, policy_config_of(payload), 0)
         policy.load_state_dict(payload["policy"])
     except (KeyError, TypeError, RuntimeError) as exc:
@@ -70,6 +90,7 @@ def start_from_imitation(imitation: str | Path, run: Path, config: dict) -> Path
     empty run folder ``run`` under ``config`` (a dict of the experiment: the same env and networks,
     checked on resume; other MAPPO settings free), so ``--resume`` starts MAPPO from it."""
     payload = load_checkpoint(imitation)
+    check_image_layout(spec_from_dict(payload["spec"]), imitation)
     if payload["counters"]["phase"] != "imitation":
         raise CheckpointError(f"{imitation}: phase {payload['counters']['phase']!r}, need an imitation checkpoint")
     payload["config"] = config
@@ -181,6 +202,7 @@ def _train(exp, cfg: TrainConfig, env_cfg: EnvConfig, *, resume: bool, progress:
             raise CheckpointError(f"{ckdir}: no readable checkpoint to resume from")
         path, saved = found
         _check_against_run(config_dict, saved, path)
+        check_image_layout(spec_from_dict(saved["spec"]), path)
         policy.load_state_dict(saved["policy"])
         counters = dict(saved["counters"])
         say(f"resuming {path.name}: phase {counters['phase']}, iteration {counters['iteration']}, "
