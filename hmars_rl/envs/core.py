@@ -150,6 +150,9 @@ class SearchCore:
         self.fly = torch.tensor([g.fly_over_obstacles for g in per_agent], device=dev)
         self.can_defuse = torch.tensor([g.can_defuse for g in per_agent], device=dev)
         self.is_drone = torch.tensor([g == "drones" for g in self.agent_group], device=dev)
+        # (A, A) float: 1 where agents i != j belong to the same group (see mates_goals).
+        same = self.is_drone[:, None] == self.is_drone[None, :]
+        self.mates = (same & ~torch.eye(len(self.agent_group), dtype=torch.bool, device=dev)).float()
         self.move_delta = torch.as_tensor(MOVES[: self.n_moves].copy(), device=dev)
         r = self.config.observation.window_radius
         dr, dc = torch.meshgrid(torch.arange(-r, r + 1, device=dev), torch.arange(-r, r + 1, device=dev), indexing="ij")
@@ -520,12 +523,7 @@ class SearchCore:
         goal = self.goal_region
         heading = ((region[:, None, :] == goal[:, :, None]) & (goal[:, :, None] >= 0)).float()  # (B, A, HW)
         pooled = self._pool(heading.view(B, A, self.H, self.W))
-        return torch.einsum("ij,bjgh->bigh", self._mates_matrix(), pooled)
-
-    def _mates_matrix(self) -> torch.Tensor:
-        """(A, A) float: 1 where agents i != j belong to the same group."""
-        same = self.is_drone[:, None] == self.is_drone[None, :]
-        return (same & ~torch.eye(self.A, dtype=torch.bool, device=self.device)).float()
+        return torch.einsum("ij,bjgh->bigh", self.mates, pooled)
 
     def observe(self) -> dict[str, torch.Tensor]:
         """The PMF-image observations of every agent and the critics' global state.

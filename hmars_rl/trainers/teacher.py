@@ -10,7 +10,8 @@ the step is recorded twice:
   images (float16), its map, and the teacher's target region (its decision's
   ``target_region``; the region of the target cell in phases 1 and 3). The images are taken
   before the step's goals are written, so their mates' goal channel shows the goals held so far
-  (the teacher's of the step before; in DAgger rounds the learner's), as when the controller decides.
+  (those of whoever drove the step before: the teacher, or in DAgger rounds the learner where it
+  drove), as when the controller decides.
 
 In a DAgger round the *learner's whole team* acts (with probability ``1 - beta`` per
 environment and step; the teacher otherwise): its region options and its cell moves, through a

@@ -50,12 +50,14 @@ def spec_from_dict(d: dict):
     return TeamSpec(**{**d, "agent_groups": tuple(d["agent_groups"]), "image_layout": layout})
 
 
-def check_image_layout(spec, path: str | Path) -> None:
-    """:class:`CheckpointError` naming both layouts when a checkpoint's team observes other image channels."""
+def check_image_layout(spec: dict, path: str | Path) -> None:
+    """:class:`CheckpointError` naming both layouts when a checkpoint's team (its saved ``spec``)
+    observes other image channels than this version builds."""
     from hmars_rl.envs.core import SearchCore
 
-    if tuple(spec.image_layout) != SearchCore.IMAGE_LAYOUT:
-        raise CheckpointError(f"{path}: the team observes image channels {list(spec.image_layout)}, this version "
+    layout = tuple(spec.get("image_layout", FIRST_IMAGE_LAYOUT))
+    if layout != SearchCore.IMAGE_LAYOUT:
+        raise CheckpointError(f"{path}: the team observes image channels {list(layout)}, this version "
                               f"of hmars_rl builds {list(SearchCore.IMAGE_LAYOUT)}: retrain it (hmars train)")
 
 
@@ -71,15 +73,11 @@ def load_policy(path: str | Path):
     """The team of a checkpoint (``weights_only`` load; a clear error for a damaged or foreign file)."""
     payload = load_checkpoint(path)
     try:
+        check_image_layout(payload["spec"], path)  # a CheckpointError of its own, not caught below
         spec = spec_from_dict(payload["spec"])
-    except (KeyError, TypeError) as exc:
-        raise CheckpointError(f"{path}: not a team checkpoint of this version ({type(exc).__name__}: "
-                              f"{str(exc).splitlines()[0][:200]})") from None
-    check_image_layout(spec, path)
-    try:
         policy = build_policy(spec, policy_config_of(payload), 0)
         policy.load_state_dict(payload["policy"])
-    except (KeyError, TypeError, RuntimeError) as exc:
+    except (KeyError, TypeError, AttributeError, RuntimeError) as exc:
         raise CheckpointError(f"{path}: not a team checkpoint of this version ({type(exc).__name__}: "
                               f"{str(exc).splitlines()[0][:200]})") from None
     return policy
@@ -90,7 +88,7 @@ def start_from_imitation(imitation: str | Path, run: Path, config: dict) -> Path
     empty run folder ``run`` under ``config`` (a dict of the experiment: the same env and networks,
     checked on resume; other MAPPO settings free), so ``--resume`` starts MAPPO from it."""
     payload = load_checkpoint(imitation)
-    check_image_layout(spec_from_dict(payload["spec"]), imitation)
+    check_image_layout(payload["spec"], imitation)
     if payload["counters"]["phase"] != "imitation":
         raise CheckpointError(f"{imitation}: phase {payload['counters']['phase']!r}, need an imitation checkpoint")
     payload["config"] = config
@@ -202,7 +200,7 @@ def _train(exp, cfg: TrainConfig, env_cfg: EnvConfig, *, resume: bool, progress:
             raise CheckpointError(f"{ckdir}: no readable checkpoint to resume from")
         path, saved = found
         _check_against_run(config_dict, saved, path)
-        check_image_layout(spec_from_dict(saved["spec"]), path)
+        check_image_layout(saved["spec"], path)
         policy.load_state_dict(saved["policy"])
         counters = dict(saved["counters"])
         say(f"resuming {path.name}: phase {counters['phase']}, iteration {counters['iteration']}, "
