@@ -6,8 +6,15 @@ teacher's, reported by ``hmars train`` as ``timers/teacher_s``), for each backen
 given (``backend:collectors:sync|async``). The first iteration of each is a warm-up (lazy
 tables, worker start-up) and is not timed. Prints and writes JSON:
 
-    .venv/bin/python benchmarks/bench_train.py --iterations 6 \\
+    .venv/bin/python benchmarks/bench_train.py --iterations 6 --flops \\
         --layouts direct:1:sync process:2:sync process:2:async ray:2:sync ray:2:async --json docs/bench_train.json
+
+``--flops`` bounds the throughput from below the network arithmetic: one more in-process
+iteration under ``torch.profiler`` counts the floating-point operations of the rollout and of
+the update (the profiler counts forward convolutions and every matrix product; a convolution's
+backward is counted as twice its forward, for the input and the weight gradients), and a
+2048 x 2048 matrix product measures the machine's best rate at the same thread count. The
+ceiling is the env-steps/s of an iteration that did nothing but that arithmetic at that rate.
 """
 
 from __future__ import annotations
@@ -28,12 +35,43 @@ def parse_layout(text: str) -> tuple[str, int, bool]:
     return backend, int(n), mode == "sync"
 
 
+def count_flops(trainer, iteration: int) -> dict:
+    """GFLOP of one rollout and one update of ``trainer`` (see the module docstring)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    def gflop(prof, backward: bool) -> float:
+        events = prof.key_averages()
+        conv = sum(e.flops for e in events if e.key == "aten::conv2d")
+        return (sum(e.flops for e in events) + (2 * conv if backward else 0)) / 1e9
+
+    with profile(activities=[ProfilerActivity.CPU], with_flops=True) as prof:
+        ro = trainer.collectors.collect()
+    rollout = gflop(prof, backward=False)  # the rollout runs under no_grad
+    with profile(activities=[ProfilerActivity.CPU], with_flops=True) as prof:
+        trainer.update(ro, iteration, lambda *a: None)
+    return {"rollout_gflop": rollout, "update_gflop": gflop(prof, backward=True)}
+
+
+def matmul_gflops(side: int = 2048, repeats: int = 10) -> float:
+    """The median rate of a float32 ``side x side`` matrix product, GFLOP/s."""
+    gen = torch.Generator().manual_seed(0)
+    a, b = torch.rand(side, side, generator=gen), torch.rand(side, side, generator=gen)
+    a @ b
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - t)
+    return 2 * side ** 3 / statistics.median(times) / 1e9
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--config", default=None)
     ap.add_argument("--iterations", type=int, default=6)
     ap.add_argument("--layouts", nargs="+", default=["direct:1:sync"], help="backend:collectors:sync|async")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--flops", action="store_true", help="also count the arithmetic of an iteration (direct layouts)")
     args = ap.parse_args()
 
     from hmars_rl.envs.core import SearchCore
@@ -61,6 +99,7 @@ def main() -> None:
         trainer = MAPPOTrainer(policy, core, ppo, 0, col)
         logs: dict = {}
         sps, roll, upd = [], [], []
+        flops: dict = {}
         try:
             for it in range(args.iterations):
                 out = trainer.iterate(it, lambda k, v, i: logs.__setitem__(k, v))
@@ -69,13 +108,19 @@ def main() -> None:
                 sps.append(out["sps"])
                 roll.append(logs["timers/rollout_s"])
                 upd.append(logs["timers/update_s"])
+            if args.flops and backend == "direct":
+                flops = count_flops(trainer, args.iterations)
         finally:
             col.close()
         frames = ppo.envs * ppo.rollout_steps
+        if flops:
+            peak = matmul_gflops()
+            flops.update(matmul_gflops=peak, achieved_update_gflops=flops["update_gflop"] / statistics.median(upd),
+                         sps_ceiling=frames / ((flops["rollout_gflop"] + flops["update_gflop"]) / peak))
         rows.append({"layout": layout, "backend": backend, "collectors": n, "sync": sync, "envs": ppo.envs,
                      "rollout_steps": ppo.rollout_steps, "epochs": ppo.epochs, "env_steps_per_iteration": frames,
                      "sps_median": statistics.median(sps), "rollout_wait_s_median": statistics.median(roll),
-                     "update_s_median": statistics.median(upd), "iterations_timed": len(sps)})
+                     "update_s_median": statistics.median(upd), "iterations_timed": len(sps), **flops})
         print(json.dumps(rows[-1]), flush=True)
     result = {"benchmark": "MAPPO training throughput, env-steps/s end to end, per collector backend",
               "threads": exp.train.threads, "cpus": os.cpu_count(), "loadavg_1min_at_end": os.getloadavg()[0],

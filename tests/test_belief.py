@@ -104,16 +104,21 @@ def test_entropy_closed_form_and_bounds():
     assert (bel.binary_entropy(grid) <= math.log(2) + 1e-12).all()
 
 
-def test_expected_entropy_reduction_is_nonnegative_and_matches_definition():
+@pytest.mark.parametrize("pd, pfa", [(0.99, 0.10), (0.9, 0.05), (1.0, 0.2), (0.8, 0.0)])
+def test_expected_entropy_reduction_is_nonnegative_and_matches_definition(pd, pfa):
+    """The kernel's mutual-information form equals the definition, H(p) minus the expected
+    posterior entropy, written out cell by cell with the closed-form posteriors."""
     p = np.linspace(0, 1, 101)
-    pd, pfa = 0.99, 0.10
     red = bel.expected_entropy_reduction(p, pd, pfa)
     assert (red >= -1e-12).all()
-    i = 30
-    pos = pd * p[i] + pfa * (1 - p[i])
     h = lambda x: bel.binary_entropy(np.array([x]))[0]  # noqa: E731
-    ref = h(p[i]) - pos * h(closed_form(p[i], True, pd, pfa)) - (1 - pos) * h(closed_form(p[i], False, pd, pfa))
-    assert red[i] == pytest.approx(ref)
+    for i in range(1, 100):
+        pos = pd * p[i] + pfa * (1 - p[i])
+        ref = h(p[i]) - pos * h(closed_form(p[i], True, pd, pfa)) - (1 - pos) * h(closed_form(p[i], False, pd, pfa))
+        assert red[i] == pytest.approx(ref, abs=1e-12)
+    assert red[0] == 0 and red[-1] == 0  # nothing to learn about a certain cell
+    certain = torch.tensor([0.0, 1.0])
+    assert torch.equal(bel.expected_entropy_reduction(certain, pd, pfa), torch.zeros(2))  # in float32 too
     assert np.allclose(bel.expected_entropy_reduction(p, 0.5, 0.5), 0)  # uninformative sensor
 
 

@@ -86,3 +86,33 @@ def test_the_loss_is_the_clipped_surrogate_on_standardised_advantages(level):
         grads.append(torch.cat([p.grad.flatten() for p in trainer.policy.parameters() if p.grad is not None]))
     assert float(out["loss_objective"].detach()) == pytest.approx(float(mine.detach()), rel=1e-4, abs=1e-6)
     assert torch.allclose(grads[0], grads[1], rtol=1e-3, atol=1e-6)
+
+
+@pytest.mark.parametrize("level", ["cell", "region"])
+def test_the_kl_term_reads_the_losss_own_logits(level):
+    """The KL to the cloned teacher reuses the logits the loss has just computed (one actor pass,
+    not two): its gradient equals that of a separate forward pass."""
+    trainer = make_trainer()
+    with torch.no_grad():  # a teacher unlike the policy, so the KL has a gradient
+        gen = torch.Generator().manual_seed(3)
+        for p in trainer.teacher.parameters():
+            p.add_(0.05 * torch.randn(p.shape, generator=gen))
+    ro = trainer.collectors.collect()
+    g = "drones"
+    td = trainer._cell_batch(ro, g) if level == "cell" else trainer._region_batch(ro, g)
+    td = trainer._with_teacher_logits(g, level, td)
+    key = ("agents", "teacher_logits") if level == "cell" else "teacher_logits"
+    assert torch.allclose(td[key], trainer._logits(trainer.teacher, g, level, td), atol=1e-6)
+    grads = []
+    for separate in (False, True):
+        trainer.opt.zero_grad()
+        out = trainer.losses[(g, level)](td)
+        now = trainer.loss_logits[(g, level)].take()
+        if separate:
+            now = trainer._logits(trainer.policy, g, level, td)
+        (out["loss_objective"] + trainer._kl(td[key], now)).backward()
+        grads.append(torch.cat([p.grad.flatten() for p in trainer.policy.parameters() if p.grad is not None]))
+    assert float(trainer._kl(td[key], now).detach()) > 0
+    assert torch.allclose(grads[0], grads[1], rtol=1e-4, atol=1e-7)
+    with pytest.raises(RuntimeError, match="did not run its actor"):
+        trainer.loss_logits[(g, level)].take()  # taken once: a stale value is never read twice

@@ -173,3 +173,16 @@ def test_learned_planner_paths_lead_into_the_goal_region(small_world):
                 path_length(small_world.grid, d.path)  # raises on a step that is not a legal move
         core.step(torch.tensor([[decisions[n].action for n in core.agent_names]]))
     assert phase2 > 0  # the check above ran
+
+
+@pytest.mark.parametrize("side", [32, 24, 8])
+def test_a_critic_values_a_pooled_state_as_the_full_one(side):
+    """Trainers pool a rollout's states once (``pooled_state``); the critic skips its own pooling
+    of those and must give the values of the full-size state."""
+    from hmars_rl.policies.critic import CentralCritic, pooled_state
+
+    critic = CentralCritic(7, [0, 1], 4)
+    state = torch.rand(5, 7, side, side, generator=torch.Generator().manual_seed(side))
+    with torch.no_grad():
+        assert torch.allclose(critic(pooled_state(state)), critic(state), atol=1e-6)
+        assert pooled_state(state[None]).shape == (1, 5, 7, 16, 16)  # leading dims kept

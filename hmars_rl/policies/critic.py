@@ -10,6 +10,17 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+#: The side the critic trunk pools the state to before its convolutions.
+POOLED_SIZE = 16
+
+
+def pooled_state(state: torch.Tensor) -> torch.Tensor:
+    """(..., C, G, G) -> (..., C, 16, 16): the trunk's first step. Pooling a pooled state again is
+    the identity, so a trainer pools a rollout's states once for all its critics and epochs."""
+    lead = state.shape[:-3]
+    return nn.functional.adaptive_avg_pool2d(state.flatten(0, -4) if lead else state, POOLED_SIZE).view(
+        *lead, state.shape[-3], POOLED_SIZE, POOLED_SIZE)
+
 
 class CentralCritic(nn.Module):
     """State trunk + per-agent head.
@@ -23,7 +34,7 @@ class CentralCritic(nn.Module):
     def __init__(self, state_channels: int, agent_ids: list[int], n_team: int, hidden: int = 128):
         super().__init__()
         self.trunk = nn.Sequential(
-            nn.AdaptiveAvgPool2d(16),
+            nn.AdaptiveAvgPool2d(POOLED_SIZE),
             nn.Conv2d(state_channels, 16, 3, stride=2, padding=1), nn.ReLU(),
             nn.Conv2d(16, 32, 3, stride=2, padding=1), nn.ReLU(),
             nn.Flatten(), nn.Linear(32 * 4 * 4, hidden), nn.ReLU(),
@@ -34,7 +45,9 @@ class CentralCritic(nn.Module):
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:
         """(N, C, G, G) -> (N, n_agents, 1) values of the group's agents."""
-        feat = self.trunk(state)
+        # The pooling of a state pooled already is the identity, and as slow as the first pooling.
+        pooled = tuple(state.shape[-2:]) == (POOLED_SIZE, POOLED_SIZE)
+        feat = self.trunk[1:](state) if pooled else self.trunk(state)
         n, a = feat.shape[0], self.ids.shape[0]
         both = torch.cat([feat[:, None].expand(n, a, feat.shape[1]), self.ids[None].expand(n, a, -1)], -1)
         return self.head(both)

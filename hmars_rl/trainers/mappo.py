@@ -31,6 +31,7 @@ from torchrl.objectives.multiagent import MAPPOLoss
 from torchrl.objectives.value.functional import vec_generalized_advantage_estimate
 
 from hmars_rl.envs.core import SearchCore
+from hmars_rl.policies.critic import pooled_state
 from hmars_rl.policies.region import masked_logits, pool_by_world
 from hmars_rl.policies.team import TeamPolicy, region_pools
 from hmars_rl.trainers.collectors import Collectors, Rollout
@@ -68,6 +69,24 @@ class _RegionCriticNet(nn.Module):
         return self.critic.value_of(state, agent)
 
 
+class _LastOutput:
+    """A forward hook keeping a module's last output. The KL term reads the logits the loss has
+    just computed: a second actor pass would double the actor's forward and backward cost."""
+
+    def __init__(self, module: nn.Module):
+        self.value: Optional[torch.Tensor] = None
+        module.register_forward_hook(self)
+
+    def __call__(self, module: nn.Module, args: tuple, output: torch.Tensor) -> None:
+        self.value = output
+
+    def take(self) -> torch.Tensor:
+        value, self.value = self.value, None
+        if value is None:
+            raise RuntimeError("the loss did not run its actor")
+        return value
+
+
 def _actor(net: nn.Module, in_keys: list, prefix: tuple) -> ProbabilisticActor:
     logits = prefix + ("logits",)
     module = TensorDictModule(net, in_keys=in_keys, out_keys=[logits])
@@ -101,15 +120,19 @@ class MAPPOTrainer:
             p.requires_grad_(False)
         pools = self.pools
         self.losses: dict[tuple[str, str], MAPPOLoss] = {}
+        self.loss_logits: dict[tuple[str, str], _LastOutput] = {}
         for g in policy.spec.groups:
             nets = policy.groups[g]
-            cell_actor = _actor(_CellActorNet(nets.cell), [("agents", "window"), ("agents", "mask")], ("agents",))
+            cell_net = _CellActorNet(nets.cell)
+            cell_actor = _actor(cell_net, [("agents", "window"), ("agents", "mask")], ("agents",))
             cell_critic = TensorDictModule(nets.cell_critic, in_keys=["state"], out_keys=[("agents", "state_value")])
             self.losses[(g, "cell")] = _loss(cell_actor, cell_critic, cfg, ("agents",), multi=True)
-            reg_actor = _actor(_RegionActorNet(nets.region, pools), ["images", "world", "rmask"], ())
+            reg_net = _RegionActorNet(nets.region, pools)
+            reg_actor = _actor(reg_net, ["images", "world", "rmask"], ())
             reg_critic = TensorDictModule(_RegionCriticNet(nets.region_critic), in_keys=["state", "agent"],
                                           out_keys=["state_value"])
             self.losses[(g, "region")] = _loss(reg_actor, reg_critic, cfg, (), multi=False)
+            self.loss_logits[(g, "cell")], self.loss_logits[(g, "region")] = _LastOutput(cell_net), _LastOutput(reg_net)
         params = list(policy.parameters()) + [p for l in self.losses.values() for p in l.value_norm.parameters()]
         self.opt = torch.optim.Adam(params, lr=cfg.lr)
         self.gen = torch.Generator().manual_seed(seed)
@@ -135,12 +158,14 @@ class MAPPOTrainer:
 
     # ------------------------------------------------------------------ batches
 
-    def _cell_batch(self, ro: Rollout, g: str) -> TensorDict:
+    def _cell_batch(self, ro: Rollout, g: str, states: Optional[torch.Tensor] = None) -> TensorDict:
+        """:param states: ``pooled_state(ro.state)``, when the caller has it already."""
+        states = pooled_state(ro.state) if states is None else states
         ids = torch.as_tensor(self.policy.spec.agents(g))
         B, T = ro.reward.shape
         critic = self.policy.groups[g].cell_critic
         with torch.no_grad():
-            values = critic(ro.state.flatten(0, 1)).view(B, T + 1, len(ids))
+            values = critic(states.flatten(0, 1)).view(B, T + 1, len(ids))
         v, nv = values[:, :-1], values[:, 1:]
         shape = (B, len(ids), T, 1)
         r = ro.reward[:, None, :, None].expand(shape)
@@ -150,7 +175,7 @@ class MAPPOTrainer:
         adv, target = adv[..., 0].transpose(1, 2), target[..., 0].transpose(1, 2)  # (B, T, A_g)
         n = B * T
         return TensorDict({
-            "state": ro.state[:, :-1].flatten(0, 1),
+            "state": states[:, :-1].flatten(0, 1),
             "agents": TensorDict({
                 "window": ro.window[:, :, ids].flatten(0, 1), "mask": ro.mask[:, :, ids].flatten(0, 1),
                 "action": ro.action[:, :, ids].flatten(0, 1), "action_log_prob": ro.action_logp[:, :, ids].flatten(0, 1),
@@ -158,13 +183,15 @@ class MAPPOTrainer:
             }, batch_size=(n, len(ids))),
         }, batch_size=(n,))
 
-    def _region_batch(self, ro: Rollout, g: str) -> Optional[TensorDict]:
+    def _region_batch(self, ro: Rollout, g: str, states: Optional[torch.Tensor] = None) -> Optional[TensorDict]:
+        """:param states: ``pooled_state(ro.state)``, when the caller has it already."""
+        states = pooled_state(ro.state) if states is None else states
         spec = self.policy.spec
         ids = torch.as_tensor(spec.agents(g))
         B, T = ro.reward.shape
         critic = self.policy.groups[g].region_critic
         with torch.no_grad():
-            values = critic(ro.state.flatten(0, 1)).view(B, T + 1, len(ids))
+            values = critic(states.flatten(0, 1)).view(B, T + 1, len(ids))
         due = ro.due[:, :, ids]  # (B, T, A_g)
         seq = lambda x: x.permute(0, 2, 1).reshape(B * len(ids), -1)  # noqa: E731  (B*A_g, T)
         adv, target = option_advantages(seq(due), seq(ro.reward[:, :, None].expand_as(due)),
@@ -185,7 +212,7 @@ class MAPPOTrainer:
         local = torch.searchsorted(ids, a)
         return TensorDict({
             "images": ro.images[rows], "world": ro.decision_world[rows], "rmask": ro.decision_rmask[rows],
-            "state": ro.state[b, t], "agent": local,
+            "state": states[b, t], "agent": local,
             "action": ro.goal[b, t, a], "action_log_prob": ro.goal_logp[b, t, a],
             "advantage": adv[b, t, local][:, None], "value_target": target[b, t, local][:, None],
         }, batch_size=(rows.numel(),))
@@ -198,10 +225,18 @@ class MAPPOTrainer:
             return _CellActorNet(nets.cell)(td["agents", "window"], td["agents", "mask"])
         return _RegionActorNet(nets.region, self.pools)(td["images"], td["world"], td["rmask"])
 
-    def _kl(self, g: str, level: str, td: TensorDict, logits_now: torch.Tensor) -> torch.Tensor:
-        """KL(cloned teacher || policy), averaged over the minibatch's decisions."""
+    def _with_teacher_logits(self, g: str, level: str, td: TensorDict) -> TensorDict:
+        """``td`` with the frozen teacher's logits (``teacher_logits`` beside ``action``), computed
+        once per batch rather than once per epoch and minibatch."""
+        key = ("agents", "teacher_logits") if level == "cell" else "teacher_logits"
         with torch.no_grad():
-            ref = self._logits(self.teacher, g, level, td)
+            td.set(key, torch.cat([self._logits(self.teacher, g, level, td[i])
+                                   for i in torch.arange(td.shape[0]).split(self.cfg.minibatch_size)]))
+        return td
+
+    @staticmethod
+    def _kl(ref: torch.Tensor, logits_now: torch.Tensor) -> torch.Tensor:
+        """KL(cloned teacher || policy), averaged over the minibatch's decisions."""
         p_ref = torch.softmax(ref, -1)
         return (p_ref * (torch.log_softmax(ref, -1) - torch.log_softmax(logits_now, -1))).sum(-1).mean()
 
@@ -209,12 +244,15 @@ class MAPPOTrainer:
         cfg = self.cfg
         warm = iteration < cfg.critic_warmup_iterations
         kl_w = self.kl_weight(iteration)
+        states = pooled_state(ro.state)
         for (g, level), loss_fn in self.losses.items():
             if cfg.train_levels not in ("both", level):
                 continue
-            td = self._cell_batch(ro, g) if level == "cell" else self._region_batch(ro, g)
+            td = self._cell_batch(ro, g, states) if level == "cell" else self._region_batch(ro, g, states)
             if td is None:
                 continue
+            if not warm:
+                td = self._with_teacher_logits(g, level, td)
             size = cfg.minibatch_size if level == "cell" else max(64, cfg.minibatch_size // 4)
             sums: dict[str, float] = {}
             count = 0
@@ -222,10 +260,12 @@ class MAPPOTrainer:
                 for idx in torch.randperm(td.shape[0], generator=self.gen).split(size):
                     mb = td[idx]
                     out = loss_fn(mb)
+                    logits_now = self.loss_logits[(g, level)].take()
                     total = out["loss_critic"]
                     kl = torch.zeros(())
                     if not warm:
-                        kl = self._kl(g, level, mb, self._logits(self.policy, g, level, mb))
+                        ref = mb["agents", "teacher_logits"] if level == "cell" else mb["teacher_logits"]
+                        kl = self._kl(ref, logits_now)
                         total = total + out["loss_objective"] + out["loss_entropy"] + kl_w * kl
                     self.opt.zero_grad()
                     total.backward()

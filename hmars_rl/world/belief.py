@@ -122,15 +122,22 @@ def binary_entropy(p: Array) -> Array:
 def expected_entropy_reduction(p: Array, pd: float, pfa: float) -> Array:
     """Expected drop of binary entropy from one reading of each cell (MARS's robot reward).
 
-    ``H(p) - P(+) H(p+) - (1 - P(+)) H(p-)``; never negative (information never hurts).
+    ``H(p) - P(+) H(p+) - (1 - P(+)) H(p-)``, the mutual information of the cell and its reading,
+    computed as the reading's entropy minus its noise, ``H(P(+)) - p H(pd) - (1 - p) H(pfa)``: one
+    entropy per cell instead of three and no posteriors. Never negative beyond rounding (H is
+    concave), and exactly 0 where p is 0 or 1.
     """
-    xp = _xp(p)
-    pos = p_positive(p, pd, pfa)
-    yes = p == p  # an all-True mask of p's shape, in p's own library
-    # The exact posteriors (no saturation limit): a clamped one could make the reduction negative.
-    h_pos = binary_entropy(posterior(p, yes, pd, pfa, limit=None))
-    h_neg = binary_entropy(posterior(p, ~yes, pd, pfa, limit=None))
-    return binary_entropy(p) - pos * h_pos - (1 - pos) * h_neg
+    h_pd, h_pfa = binary_entropy(_scalar_like(pd, p)), binary_entropy(_scalar_like(pfa, p))
+    return binary_entropy(p_positive(p, pd, pfa)) - p * h_pd - (1 - p) * h_pfa
+
+
+def _scalar_like(x: float, p: Array) -> Array:
+    """``x`` as a 0-d array of ``p``'s library and dtype, so it rounds as ``p``'s arithmetic does."""
+    if _xp(p) is np:
+        return np.asarray(x, dtype=np.asarray(p).dtype)
+    import torch
+
+    return torch.as_tensor(x, dtype=p.dtype, device=p.device)
 
 
 @lru_cache(maxsize=64)
