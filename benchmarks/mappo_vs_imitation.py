@@ -74,6 +74,7 @@ def main() -> None:
     ap.add_argument("--variants", nargs="+", default=["default:"], help="name:field=value,... over train.ppo")
     ap.add_argument("--iterations", type=int, default=40)
     ap.add_argument("--maps", type=int, default=50, help="held-out maps of the paired evaluation")
+    ap.add_argument("--repeats", type=int, default=1, help="episodes per held-out map (other mines and choices)")
     ap.add_argument("--blocks", type=int, default=4, help="blocks of iterations for the training trend")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
@@ -95,7 +96,8 @@ def main() -> None:
         print(f"{name}: trained {runs[name]['train_s']:.0f} s; training episodes' defused by block "
               + ", ".join(f"{b:.2f}" for b in blocks), flush=True)
     checkpoints = [args.imitation] + [r["checkpoint"] for r in runs.values()]
-    report = evaluate(env_of_checkpoint(args.imitation), checkpoints, n_maps=args.maps, planners=["learned"])
+    report = evaluate(env_of_checkpoint(args.imitation), checkpoints, n_maps=args.maps, planners=["learned"],
+                      repeats=args.repeats)
     names = {args.imitation: "imitation", **{r["checkpoint"]: n for n, r in runs.items()}}
     lines = ["| team | defused | confirmed | defused - imitation (paired) |", "|---|---|---|---|"]
     fmt = lambda v, sign="": f"{v['mean']:{sign}.2f} [{v['ci95'][0]:{sign}.2f}, {v['ci95'][1]:{sign}.2f}]"  # noqa: E731
@@ -107,7 +109,8 @@ def main() -> None:
     print("\n".join(lines))
     print(format_comparison(args.imitation, report["versus_first"]))
     if args.json:
-        out = {"imitation": args.imitation, "iterations": args.iterations, "maps": args.maps, "variants": runs,
+        out = {"imitation": args.imitation, "iterations": args.iterations, "maps": args.maps,
+               "repeats": args.repeats, "variants": runs,
                "per_team": {names[c]: report["per_seed"][c]["learned"] for c in checkpoints},
                "versus_imitation": {names[c]: v for c, v in report["versus_first"].items()},
                "when": time.strftime("%Y-%m-%d %H:%M")}

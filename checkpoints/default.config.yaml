@@ -91,7 +91,7 @@ train:
     lr: 0.001
     workers: 2
   ppo:
-    iterations: 20
+    iterations: 80
     envs: 32
     rollout_steps: 64
     epochs: 3
@@ -104,7 +104,7 @@ train:
     critic_coef: 0.5
     max_grad_norm: 1.0
     kl_coef: 0.5
-    kl_decay_iterations: 20
+    kl_decay_iterations: 60
     critic_warmup_iterations: 3
     train_levels: both
     region_samples: 512

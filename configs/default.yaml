@@ -87,7 +87,7 @@ train:                      # `make train`: imitation of tabular H-MARS, then MA
     lr: 0.001
     workers: 2
   ppo:
-    iterations: 20
+    iterations: 80          # 20 gave no measurable gain over imitation, 80 with the KL over 60 did (docs/BENCHMARKS.md)
     envs: 32
     rollout_steps: 64
     epochs: 3
@@ -100,7 +100,7 @@ train:                      # `make train`: imitation of tabular H-MARS, then MA
     critic_coef: 0.5
     max_grad_norm: 1.0
     kl_coef: 0.5
-    kl_decay_iterations: 20
+    kl_decay_iterations: 60
     critic_warmup_iterations: 3
     train_levels: both
     region_samples: 512

@@ -51,7 +51,7 @@ class TeacherConfig:
 class PPOConfig:
     """MAPPO fine-tuning of both levels (TorchRL's MAPPOLoss, GAE, value normalisation)."""
 
-    iterations: int = fld(20, "collect-then-update iterations")
+    iterations: int = fld(80, "collect-then-update iterations")
     envs: int = fld(32, "environments per rollout")
     rollout_steps: int = fld(64, "steps per environment per iteration")
     epochs: int = fld(3, "passes over a rollout per update")
@@ -64,7 +64,7 @@ class PPOConfig:
     critic_coef: float = fld(0.5, "critic loss weight")
     max_grad_norm: float = fld(1.0, "gradient clipping")
     kl_coef: float = fld(0.5, "initial weight of the KL to the cloned teacher (decays linearly to 0)")
-    kl_decay_iterations: int = fld(20, "iterations over which the KL weight decays to 0")
+    kl_decay_iterations: int = fld(60, "iterations over which the KL weight decays to 0")
     critic_warmup_iterations: int = fld(3, "first iterations train the critics only (actors frozen)")
     train_levels: Literal["both", "cell", "region"] = fld("both", "which levels MAPPO fine-tunes")
     region_samples: int = fld(512, "at most this many region decisions per group and iteration enter the update (a random subset)")
