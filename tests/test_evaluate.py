@@ -52,7 +52,30 @@ def test_comparison_pairs_episodes_by_map_and_seed_not_by_order():
     diff = compare_to_first(episodes, ["a", "b"])["b"]["defused"]
     assert diff["mean"] == pytest.approx(1.0)
     assert diff["ci95"] == pytest.approx([1.0, 1.0])  # every pair differs by exactly 1
-    assert diff["n"] == 3
+    assert diff["n"] == 3 and diff["maps"] == 3
+
+
+def test_repeated_episodes_of_a_map_count_as_one_map_in_the_interval():
+    """With 4 episodes per map, the interval is scipy's t-interval over the 20 maps' mean
+    differences, wider than one that took the 80 correlated episodes as independent."""
+    rng = np.random.default_rng(2)
+    episodes, per_map = [], []
+    for i in range(20):
+        gain = rng.normal(0.5, 1.0)  # a map-level effect on the difference itself
+        diffs = gain + rng.normal(0, 0.2, 4)
+        per_map.append(diffs.mean())
+        for j, d in enumerate(diffs):
+            for ckpt, value in (("a", 3.0), ("b", 3.0 + d)):
+                episodes.append({"planner": "learned", "checkpoint": ckpt, "map": f"m{i}", "seed": i + 20 * j,
+                                 "defused": value, "confirmed": 0.0})
+    diff = compare_to_first(episodes, ["a", "b"])["b"]["defused"]
+    ci = stats.ttest_1samp(per_map, 0.0).confidence_interval(0.95)
+    assert diff["n"] == 80 and diff["maps"] == 20
+    assert diff["mean"] == pytest.approx(float(np.mean(per_map)))
+    assert diff["ci95"] == pytest.approx([ci.low, ci.high])
+    naive = paired_difference([e["defused"] for e in episodes if e["checkpoint"] == "b"],
+                              [e["defused"] for e in episodes if e["checkpoint"] == "a"])
+    assert diff["ci95"][1] - diff["ci95"][0] > 1.5 * (naive["ci95"][1] - naive["ci95"][0])
 
 
 def test_a_bad_temperature_is_refused_with_its_value(capsys):

@@ -84,15 +84,24 @@ def paired_difference(a: Sequence[float], b: Sequence[float]) -> dict:
 def compare_to_first(episodes: list[dict], checkpoints: Sequence[str]) -> dict:
     """Each learned checkpoint after the first against the first, pair by pair on the same
     (map, seed) episodes: same map, mines and seed, so a map's difficulty cancels out (e.g.
-    MAPPO against the imitation checkpoint it started from)."""
+    MAPPO against the imitation checkpoint it started from).
+
+    The interval is over maps: with several episodes per map (``repeats``) each map's differences
+    are averaged first, because episodes on one map are not independent of each other. ``n`` is
+    the number of paired episodes, ``maps`` the number of maps the interval is over."""
     learned = [e for e in episodes if e["planner"] == "learned"]
     by = {c: {(e["map"], e["seed"]): e for e in learned if e.get("checkpoint") == c} for c in checkpoints}
     base = by[checkpoints[0]]
     out: dict = {}
     for c in checkpoints[1:]:
         keys = sorted(set(base) & set(by[c]))
-        out[c] = {m: paired_difference([by[c][k][m] for k in keys], [base[k][m] for k in keys])
-                  for m in ("confirmed", "defused")}
+        out[c] = {}
+        for m in ("confirmed", "defused"):
+            per_map: dict[str, list[float]] = {}
+            for k in keys:
+                per_map.setdefault(k[0], []).append(by[c][k][m] - base[k][m])
+            means = [float(np.mean(v)) for v in per_map.values()]
+            out[c][m] = {**paired_difference(means, [0.0] * len(means)), "n": len(keys), "maps": len(means)}
     return out
 
 
@@ -201,7 +210,7 @@ def format_comparison(first: str, versus: dict) -> str:
     for c, metrics in versus.items():
         for metric, v in metrics.items():
             lines.append(f"{c} - {first}, {metric}: {v['mean']:+.2f} [{v['ci95'][0]:+.2f}, {v['ci95'][1]:+.2f}] "
-                         f"(paired over {v['n']} episodes)")
+                         f"(paired over {v['n']} episodes; the interval over {v.get('maps', v['n'])} maps)")
     return "\n".join(lines)
 
 
