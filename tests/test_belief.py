@@ -122,6 +122,17 @@ def test_expected_entropy_reduction_is_nonnegative_and_matches_definition(pd, pf
     assert np.allclose(bel.expected_entropy_reduction(p, 0.5, 0.5), 0)  # uninformative sensor
 
 
+def test_expected_entropy_reduction_in_float32_stays_near_float64():
+    """The simulator runs the kernel in float32; the mutual-information form subtracts nearly
+    equal entropies, so check its rounding against the float64 value on skewed beliefs."""
+    rng = np.random.default_rng(3)
+    p = np.concatenate([rng.random(5000), rng.random(5000) ** 8, [1e-7, 1 - 1e-7]])
+    for pd, pfa in ((0.99, 0.10), (0.9, 0.05)):
+        ref = bel.expected_entropy_reduction(p, pd, pfa)
+        got = bel.expected_entropy_reduction(torch.tensor(p, dtype=torch.float32), pd, pfa).double().numpy()
+        assert np.abs(got - ref).max() < 1e-6
+
+
 def test_numpy_and_torch_kernels_agree():
     rng = np.random.default_rng(0)
     p = rng.random(500)

@@ -17,6 +17,8 @@ POOLED_SIZE = 16
 def pooled_state(state: torch.Tensor) -> torch.Tensor:
     """(..., C, G, G) -> (..., C, 16, 16): the trunk's first step. Pooling a pooled state again is
     the identity, so a trainer pools a rollout's states once for all its critics and epochs."""
+    if tuple(state.shape[-2:]) == (POOLED_SIZE, POOLED_SIZE):
+        return state  # pooling it again is the identity, and as slow as the first pooling
     lead = state.shape[:-3]
     return nn.functional.adaptive_avg_pool2d(state.flatten(0, -4) if lead else state, POOLED_SIZE).view(
         *lead, state.shape[-3], POOLED_SIZE, POOLED_SIZE)
@@ -45,9 +47,7 @@ class CentralCritic(nn.Module):
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:
         """(N, C, G, G) -> (N, n_agents, 1) values of the group's agents."""
-        # The pooling of a state pooled already is the identity, and as slow as the first pooling.
-        pooled = tuple(state.shape[-2:]) == (POOLED_SIZE, POOLED_SIZE)
-        feat = self.trunk[1:](state) if pooled else self.trunk(state)
+        feat = self.trunk[1:](pooled_state(state))  # trunk[0] is the same pooling
         n, a = feat.shape[0], self.ids.shape[0]
         both = torch.cat([feat[:, None].expand(n, a, feat.shape[1]), self.ids[None].expand(n, a, -1)], -1)
         return self.head(both)
