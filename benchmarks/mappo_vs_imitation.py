@@ -37,23 +37,27 @@ def parse_variant(text: str) -> tuple[str, dict]:
     return name, overrides
 
 
-def run_variant(imitation: str, work: Path, name: str, overrides: dict, iterations: int) -> tuple[str, list]:
-    """MAPPO from the imitation checkpoint with ``overrides``; the final checkpoint and the
-    per-iteration training-episode means of defused mines."""
+def run_variant(imitation: str, work: Path, name: str, overrides: dict, iterations: int,
+                eval_every: int = 0) -> tuple[list[str], list]:
+    """MAPPO from the imitation checkpoint with ``overrides``; its checkpoints to evaluate (the
+    final one, or one every ``eval_every`` iterations, oldest first) and the per-iteration
+    training-episode means of defused mines."""
     from hmars_rl.config import from_dict
     from hmars_rl.experiment import ExperimentConfig
-    from hmars_rl.trainers.checkpoint import load_checkpoint
+    from hmars_rl.trainers.checkpoint import checkpoint_files, load_checkpoint
     from hmars_rl.trainers.train import start_from_imitation, train
 
     cfg = dict(load_checkpoint(imitation)["config"])
-    cfg["train"] = {**cfg["train"], "name": name, "runs_dir": str(work), "keep_checkpoints": 1,
-                    "checkpoint_every": max(1, iterations)}
+    every = eval_every if eval_every > 0 else max(1, iterations)
+    cfg["train"] = {**cfg["train"], "name": name, "runs_dir": str(work), "checkpoint_every": every,
+                    "keep_checkpoints": -(-iterations // every) + 1}
     cfg["train"]["ppo"] = {**cfg["train"]["ppo"], **overrides, "iterations": iterations}
     cfg["train"]["eval"] = {**cfg["train"]["eval"], "maps": 0}
     exp = from_dict(ExperimentConfig, cfg)  # validated: a bad override names its field
     start_from_imitation(imitation, work / name, cfg)
-    result = train(exp, resume=True, progress=True, say=lambda m: None)
-    return str(result["checkpoint"]), _episode_means(work / name)
+    train(exp, resume=True, progress=True, say=lambda m: None)
+    kept = [p for p in checkpoint_files(work / name / "checkpoints") if load_checkpoint(p)["counters"]["iteration"] > 0]
+    return [str(p) for p in kept], _episode_means(work / name)
 
 
 def _episode_means(run: Path) -> list[float]:
@@ -68,6 +72,38 @@ def _episode_means(run: Path) -> list[float]:
     return [values[k] for k in sorted(values)]
 
 
+def _iteration(checkpoint: str) -> int:
+    from hmars_rl.trainers.checkpoint import load_checkpoint
+
+    return int(load_checkpoint(checkpoint)["counters"]["iteration"])
+
+
+def plot_curves(path: str, runs: dict, report: dict, args) -> None:
+    """Held-out defused mines (mean and 95% CI) against MAPPO iterations, one line per variant;
+    the imitation checkpoint at iteration 0, the reference as a horizontal band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    row = lambda c: report["per_seed"][c]["learned"]["defused"]  # noqa: E731
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, r in runs.items():
+        its = [0] + sorted(r["checkpoints"])
+        rows = [row(args.imitation)] + [row(r["checkpoints"][i]) for i in its[1:]]
+        mean = [v["mean"] for v in rows]
+        ax.errorbar(its, mean, yerr=[[m - v["ci95"][0] for m, v in zip(mean, rows)],
+                                     [v["ci95"][1] - m for m, v in zip(mean, rows)]], marker="o", capsize=3, label=name)
+    if args.reference:
+        ref = row(args.reference)
+        ax.axhspan(ref["ci95"][0], ref["ci95"][1], color="grey", alpha=0.2, label=f"reference ({args.reference})")
+    ax.set_xlabel("MAPPO iterations (2,048 env-steps each)")
+    ax.set_ylabel(f"defused mines, {args.maps} held-out maps x {args.repeats}")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("imitation", help="an imitation checkpoint (RUN/imitation.pt of hmars train)")
@@ -76,6 +112,11 @@ def main() -> None:
     ap.add_argument("--maps", type=int, default=50, help="held-out maps of the paired evaluation")
     ap.add_argument("--repeats", type=int, default=1, help="episodes per held-out map (other mines and choices)")
     ap.add_argument("--blocks", type=int, default=4, help="blocks of iterations for the training trend")
+    ap.add_argument("--eval-every", type=int, default=0,
+                    help="also evaluate a checkpoint every N iterations (a held-out learning curve); 0: the last only")
+    ap.add_argument("--reference", default=None, help="a further checkpoint to play the same episodes (e.g. the shipped one)")
+    ap.add_argument("--work", default=None, help="folder of the variants' runs (kept); default a temporary one")
+    ap.add_argument("--plot", default=None, help="PNG of held-out defused mines against MAPPO iterations")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
 
@@ -85,20 +126,25 @@ def main() -> None:
     from hmars_rl.trainers.train import env_of_checkpoint
 
     variants = [parse_variant(v) for v in args.variants]
-    work = Path(tempfile.mkdtemp(prefix="mappo_vs_bc_"))
+    work = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="mappo_vs_bc_"))
     runs = {}
     for name, overrides in variants:
         t0 = time.perf_counter()
-        ckpt, trend = run_variant(args.imitation, work, name, overrides, args.iterations)
+        kept, trend = run_variant(args.imitation, work, name, overrides, args.iterations, args.eval_every)
         blocks = [float(np.mean(b)) for b in np.array_split(np.asarray(trend), args.blocks) if len(b)]
-        runs[name] = {"overrides": overrides, "checkpoint": ckpt, "train_s": time.perf_counter() - t0,
+        runs[name] = {"overrides": overrides, "checkpoint": kept[-1], "train_s": time.perf_counter() - t0,
+                      "checkpoints": {_iteration(c): c for c in kept},
                       "train_episode_defused_by_block": blocks}
         print(f"{name}: trained {runs[name]['train_s']:.0f} s; training episodes' defused by block "
               + ", ".join(f"{b:.2f}" for b in blocks), flush=True)
-    checkpoints = [args.imitation] + [r["checkpoint"] for r in runs.values()]
+    names = {args.imitation: "imitation"}
+    if args.reference:
+        names[args.reference] = "reference"
+    for name, r in runs.items():
+        names.update({c: name if c == r["checkpoint"] else f"{name}@{it}" for it, c in r["checkpoints"].items()})
+    checkpoints = list(names)
     report = evaluate(env_of_checkpoint(args.imitation), checkpoints, n_maps=args.maps, planners=["learned"],
                       repeats=args.repeats)
-    names = {args.imitation: "imitation", **{r["checkpoint"]: n for n, r in runs.items()}}
     lines = ["| team | defused | confirmed | defused - imitation (paired) |", "|---|---|---|---|"]
     fmt = lambda v, sign="": f"{v['mean']:{sign}.2f} [{v['ci95'][0]:{sign}.2f}, {v['ci95'][1]:{sign}.2f}]"  # noqa: E731
     for c in checkpoints:
@@ -108,11 +154,14 @@ def main() -> None:
         lines.append(f"| {names[c]} | {fmt(row['defused'])} | {fmt(row['confirmed'])} | {diff} |")
     print("\n".join(lines))
     print(format_comparison(args.imitation, report["versus_first"]))
+    if args.plot:
+        plot_curves(args.plot, runs, report, args)
     if args.json:
         out = {"imitation": args.imitation, "iterations": args.iterations, "maps": args.maps,
                "repeats": args.repeats, "variants": runs,
                "per_team": {names[c]: report["per_seed"][c]["learned"] for c in checkpoints},
                "versus_imitation": {names[c]: v for c, v in report["versus_first"].items()},
+               "reference": args.reference, "eval_every": args.eval_every,
                "when": time.strftime("%Y-%m-%d %H:%M")}
         Path(args.json).write_text(json.dumps(out, indent=1))
 

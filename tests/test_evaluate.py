@@ -42,6 +42,23 @@ def test_paired_ratio_is_the_ratio_of_sums_inside_its_bootstrap_interval():
     assert np.isnan(paired_ratio([1.0], [0.0])["ratio"])
 
 
+def test_paired_ratio_with_groups_resamples_whole_maps():
+    """With 4 episodes per map the bootstrap is the one over the maps' sums (same seed), and is
+    wider than one that resampled the 80 correlated episodes as if independent."""
+    rng = np.random.default_rng(3)
+    maps = np.repeat(np.arange(20), 4)
+    ability = rng.uniform(0.4, 1.2, 20)[maps]  # a map-level effect on the ratio itself
+    den = rng.integers(5, 9, 80).astype(float)
+    num = np.round(den * ability + rng.normal(0, 0.3, 80))
+    grouped = paired_ratio(num, den, groups=[f"m{m:02d}" for m in maps])  # sorted as the sums are
+    sums = paired_ratio(np.bincount(maps, weights=num), np.bincount(maps, weights=den))
+    naive = paired_ratio(num, den)
+    assert grouped == sums
+    assert grouped["ratio"] == pytest.approx(num.sum() / den.sum()) == naive["ratio"]
+    width = lambda r: r["ci95"][1] - r["ci95"][0]  # noqa: E731
+    assert width(grouped) > 1.3 * width(naive)
+
+
 def test_comparison_pairs_episodes_by_map_and_seed_not_by_order():
     def ep(ckpt, m, seed, defused):
         return {"planner": "learned", "checkpoint": ckpt, "map": m, "seed": seed, "defused": defused, "confirmed": 0.0}

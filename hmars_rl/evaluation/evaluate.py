@@ -64,9 +64,16 @@ def _episode(args: tuple) -> dict:
             "seconds": time.perf_counter() - t0, **log.summary()}
 
 
-def paired_ratio(num: Sequence[float], den: Sequence[float], *, seed: int = 0, n_boot: int = 2000) -> dict:
-    """sum(num) / sum(den) with a 95% paired-bootstrap CI (resampling maps)."""
+def paired_ratio(num: Sequence[float], den: Sequence[float], *, groups: Optional[Sequence] = None, seed: int = 0,
+                 n_boot: int = 2000) -> dict:
+    """sum(num) / sum(den) with a 95% paired-bootstrap CI.
+
+    The bootstrap resamples pairs, or with ``groups`` (each pair's map) whole maps with all
+    their episodes: episodes on one map are not independent of each other (``repeats``)."""
     a, b = np.asarray(num, float), np.asarray(den, float)
+    if groups is not None:
+        _, which = np.unique(np.asarray(groups), return_inverse=True)
+        a, b = np.bincount(which, weights=a), np.bincount(which, weights=b)
     if b.sum() <= 0:
         return {"ratio": float("nan"), "ci95": [float("nan"), float("nan")]}
     rng = np.random.default_rng(seed)
@@ -121,7 +128,8 @@ def evaluate(env_config: EnvConfig, checkpoint: str | Sequence[str], *, maps: Op
         (seeded by the episode seed): the argmax of a cloned policy can lock into a loop, and
         the shipped checkpoint defuses fewer mines greedy than sampled (docs/BENCHMARKS.md).
     :param temperature: of the learned team's sampled choices (1: the policy as trained).
-    :param repeats: episodes per procedural map; the ratios' bootstrap then resamples episodes.
+    :param repeats: episodes per procedural map; the ratios' bootstrap resamples maps, each with
+        all its episodes, and the paired differences' interval is over maps.
     """
     from tqdm import tqdm
 
@@ -166,7 +174,8 @@ def summarise(episodes: list[dict]) -> dict:
             keys = sorted(set(by["learned"]) & set(by[ref]))
             for metric in ("confirmed", "defused"):
                 out["learned"][f"{metric}_vs_{ref}"] = paired_ratio([by["learned"][k][metric] for k in keys],
-                                                                    [by[ref][k][metric] for k in keys])
+                                                                    [by[ref][k][metric] for k in keys],
+                                                                    groups=[k[0] for k in keys])
     return out
 
 

@@ -25,7 +25,7 @@ import torch
 from hmars_rl.config import dump_yaml, from_dict, to_dict
 from hmars_rl.envs.config import EnvConfig
 from hmars_rl.errors import CheckpointError, ConfigError
-from hmars_rl.trainers.checkpoint import latest_good, load_checkpoint, prune, save_checkpoint
+from hmars_rl.trainers.checkpoint import checkpoint_files, latest_good, load_checkpoint, prune, save_checkpoint
 from hmars_rl.trainers.config import PolicyConfig, TrainConfig
 
 
@@ -287,7 +287,7 @@ def _mappo(cfg: TrainConfig, policy, core, collectors, counters: dict, saved: Op
         say(f"interrupted: checkpoint written at iteration {counters['iteration']}; continue with --resume")
     log.close()
     return {"run": str(run), "counters": counters, "last": dict(log.last), "interrupted": stop.requested,
-            "checkpoint": str(sorted(ckdir.glob("ckpt_*.pt"), key=lambda p: int(p.stem.split("_")[1]))[-1])}
+            "checkpoint": str(checkpoint_files(ckdir)[-1])}
 
 
 def train_and_evaluate(exp, *, resume: bool = False, progress: bool = True, say: Callable[[str], None] = print) -> dict:
