@@ -14,13 +14,12 @@ when it is removed.
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 
-import numpy as np
 import torch
 import torch.nn.functional as F
+from _clone_study import clone, report, study_parser, teacher_rollouts
 
 VARIANTS = {"all channels": (), "without region_information": ("region_information",),
             "without mates_goals": ("mates_goals",),
@@ -48,25 +47,17 @@ def ablate(images: torch.Tensor, off: list[int]) -> torch.Tensor:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--config", default="configs/default.yaml")
-    ap.add_argument("--train-envs", type=int, default=32)
-    ap.add_argument("--val-envs", type=int, default=32)
+    ap = study_parser(__doc__, val_envs=32)
     ap.add_argument("--region-every", type=int, default=2)
-    ap.add_argument("--epochs", type=int, default=12)
-    ap.add_argument("--json", default=None)
     args = ap.parse_args()
 
     from hmars_rl.envs.core import SearchCore
     from hmars_rl.envs.factory import make_worlds
-    from hmars_rl.experiment import load_config
     from hmars_rl.policies.team import TeamPolicy, TeamSpec, region_pools
-    from hmars_rl.trainers import bc, teacher
+    from hmars_rl.trainers import bc
 
-    exp = load_config(args.config)
+    exp, parts = teacher_rollouts(args, "region", args.region_every)
     env, tc = exp.env, exp.train.teacher
-    torch.set_num_threads(exp.train.threads)
-    parts = teacher.two_rollouts(exp, args.train_envs, args.val_envs, "region", args.region_every)
     core = SearchCore(env, make_worlds(env, exp.train.train_maps), 1)
     spec, pools = TeamSpec.of(core), region_pools(core)
     results = []
@@ -80,15 +71,9 @@ def main() -> None:
             rows = {s: torch.from_numpy(bc.group_rows({"region_agent": parts[s]["region_agent"].numpy()}, "region",
                                                       spec.agents(g))) for s in parts}
             d, t0 = parts["train"], time.perf_counter()
-            for _ in range(args.epochs):
-                for idx in torch.randperm(rows["train"].numel(), generator=gen).split(tc.batch_size):
-                    r = rows["train"][idx]
-                    logits = bc.region_logits(policy, g, ablate(d["region_images"][r], off), d["region_world"][r].long(),
-                                              d["region_n_regions"][r].long(), pools)
-                    loss = F.cross_entropy(logits, d["region_target"][r].long())
-                    opt.zero_grad()
-                    loss.backward()
-                    opt.step()
+            clone(opt, gen, rows["train"], tc.batch_size, args.epochs, lambda r: F.cross_entropy(
+                bc.region_logits(policy, g, ablate(d["region_images"][r], off), d["region_world"][r].long(),
+                                 d["region_n_regions"][r].long(), pools), d["region_target"][r].long()))
             row = {"variant": variant, "group": g, "epochs": args.epochs, "region_hidden": exp.train.policy.region_hidden,
                    "train_samples": int(rows["train"].numel()), "val_samples": int(rows["val"].numel()),
                    "train_agreement": agreement(policy, g, parts["train"], rows["train"], pools, off),
@@ -96,15 +81,7 @@ def main() -> None:
                    "seconds": time.perf_counter() - t0}
             results.append(row)
             print(json.dumps(row), flush=True)
-    print("| image channels | group | agreement, training rollout | agreement, other rollout |")
-    print("|---|---|---|---|")
-    for r in results:
-        print(f"| {r['variant']} | {r['group']} | {r['train_agreement']:.3f} | {r['val_agreement']:.3f} |")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"config": args.config, "train_envs": args.train_envs, "val_envs": args.val_envs,
-                       "region_every": args.region_every, "results": results,
-                       "when": time.strftime("%Y-%m-%d %H:%M")}, f, indent=1)
+    report(args, results, "image channels", lambda r: r["variant"], region_every=args.region_every)
 
 
 if __name__ == "__main__":
