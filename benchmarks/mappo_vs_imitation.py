@@ -38,10 +38,10 @@ def parse_variant(text: str) -> tuple[str, dict]:
 
 
 def run_variant(imitation: str, work: Path, name: str, overrides: dict, iterations: int,
-                eval_every: int = 0) -> tuple[list[str], list]:
-    """MAPPO from the imitation checkpoint with ``overrides``; its checkpoints to evaluate (the
-    final one, or one every ``eval_every`` iterations, oldest first) and the per-iteration
-    training-episode means of defused mines."""
+                eval_every: int = 0) -> tuple[dict[int, str], list]:
+    """MAPPO from the imitation checkpoint with ``overrides``; its checkpoints to evaluate by
+    MAPPO iteration (the final one, or one every ``eval_every`` iterations) and the
+    per-iteration training-episode means of defused mines."""
     from hmars_rl.config import from_dict
     from hmars_rl.experiment import ExperimentConfig
     from hmars_rl.trainers.checkpoint import checkpoint_files, load_checkpoint
@@ -56,8 +56,8 @@ def run_variant(imitation: str, work: Path, name: str, overrides: dict, iteratio
     exp = from_dict(ExperimentConfig, cfg)  # validated: a bad override names its field
     start_from_imitation(imitation, work / name, cfg)
     train(exp, resume=True, progress=True, say=lambda m: None)
-    kept = [p for p in checkpoint_files(work / name / "checkpoints") if load_checkpoint(p)["counters"]["iteration"] > 0]
-    return [str(p) for p in kept], _episode_means(work / name)
+    kept = {int(load_checkpoint(p)["counters"]["iteration"]): str(p) for p in checkpoint_files(work / name / "checkpoints")}
+    return {it: p for it, p in kept.items() if it > 0}, _episode_means(work / name)
 
 
 def _episode_means(run: Path) -> list[float]:
@@ -70,12 +70,6 @@ def _episode_means(run: Path) -> list[float]:
         if "charts/episode_defused" in acc.Tags()["scalars"]:
             values.update({e.step: e.value for e in acc.Scalars("charts/episode_defused")})
     return [values[k] for k in sorted(values)]
-
-
-def _iteration(checkpoint: str) -> int:
-    from hmars_rl.trainers.checkpoint import load_checkpoint
-
-    return int(load_checkpoint(checkpoint)["counters"]["iteration"])
 
 
 def plot_curves(path: str, runs: dict, report: dict, args) -> None:
@@ -132,8 +126,8 @@ def main() -> None:
         t0 = time.perf_counter()
         kept, trend = run_variant(args.imitation, work, name, overrides, args.iterations, args.eval_every)
         blocks = [float(np.mean(b)) for b in np.array_split(np.asarray(trend), args.blocks) if len(b)]
-        runs[name] = {"overrides": overrides, "checkpoint": kept[-1], "train_s": time.perf_counter() - t0,
-                      "checkpoints": {_iteration(c): c for c in kept},
+        runs[name] = {"overrides": overrides, "checkpoint": kept[max(kept)], "train_s": time.perf_counter() - t0,
+                      "checkpoints": kept,
                       "train_episode_defused_by_block": blocks}
         print(f"{name}: trained {runs[name]['train_s']:.0f} s; training episodes' defused by block "
               + ", ".join(f"{b:.2f}" for b in blocks), flush=True)
