@@ -49,10 +49,15 @@ def ablate(images: torch.Tensor, off: list[int]) -> torch.Tensor:
 def main() -> None:
     ap = study_parser(__doc__, val_envs=32)
     ap.add_argument("--region-every", type=int, default=2)
+    ap.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS), metavar="VARIANT",
+                    help=f"channel sets to clone ({', '.join(repr(v) for v in VARIANTS)})")
+    ap.add_argument("--augment", nargs="+", choices=["off", "on"], default=["off"],
+                    help="clone without and/or with the images' eight symmetries (train.teacher.augment_regions)")
     args = ap.parse_args()
 
     from hmars_rl.envs.core import SearchCore
     from hmars_rl.envs.factory import make_worlds
+    from hmars_rl.envs.symmetry import augment_regions, transform_pools
     from hmars_rl.policies.team import TeamPolicy, TeamSpec, region_pools
     from hmars_rl.trainers import bc
 
@@ -61,27 +66,40 @@ def main() -> None:
     core = SearchCore(env, make_worlds(env, exp.train.train_maps), 1)
     spec, pools = TeamSpec.of(core), region_pools(core)
     results = []
-    for variant, names in VARIANTS.items():
-        off = [spec.image_layout.index(n) for n in names]
-        torch.manual_seed(0)
-        policy = TeamPolicy(spec, exp.train.policy)
-        opt = torch.optim.Adam(policy.parameters(), lr=tc.lr)
-        gen = torch.Generator().manual_seed(0)
-        for g in spec.groups:
-            rows = {s: torch.from_numpy(bc.group_rows({"region_agent": parts[s]["region_agent"].numpy()}, "region",
-                                                      spec.agents(g))) for s in parts}
-            d, t0 = parts["train"], time.perf_counter()
-            clone(opt, gen, rows["train"], tc.batch_size, args.epochs, lambda r: F.cross_entropy(
-                bc.region_logits(policy, g, ablate(d["region_images"][r], off), d["region_world"][r].long(),
-                                 d["region_n_regions"][r].long(), pools), d["region_target"][r].long()))
-            row = {"variant": variant, "group": g, "epochs": args.epochs, "region_hidden": exp.train.policy.region_hidden,
-                   "train_samples": int(rows["train"].numel()), "val_samples": int(rows["val"].numel()),
-                   "train_agreement": agreement(policy, g, parts["train"], rows["train"], pools, off),
-                   "val_agreement": agreement(policy, g, parts["val"], rows["val"], pools, off),
-                   "seconds": time.perf_counter() - t0}
-            results.append(row)
-            print(json.dumps(row), flush=True)
-    report(args, results, "image channels", lambda r: r["variant"], region_every=args.region_every)
+    turned = transform_pools(pools)
+
+    def loss_of(policy, g: str, d: dict, off: list[int], gen: torch.Generator, augment: bool):
+        def loss(r: torch.Tensor) -> torch.Tensor:
+            images, world, pool = ablate(d["region_images"][r], off), d["region_world"][r].long(), pools
+            if augment:
+                images, world = augment_regions(images, world, pools.shape[0], gen)
+                pool = turned
+            logits = bc.region_logits(policy, g, images, world, d["region_n_regions"][r].long(), pool)
+            return F.cross_entropy(logits, d["region_target"][r].long())
+        return loss
+
+    for variant in args.variants:
+        off = [spec.image_layout.index(n) for n in VARIANTS[variant]]
+        for augment in (a == "on" for a in args.augment):
+            torch.manual_seed(0)
+            policy = TeamPolicy(spec, exp.train.policy)
+            opt = torch.optim.Adam(policy.parameters(), lr=tc.lr)
+            gen = torch.Generator().manual_seed(0)
+            for g in spec.groups:
+                rows = {s: torch.from_numpy(bc.group_rows({"region_agent": parts[s]["region_agent"].numpy()}, "region",
+                                                          spec.agents(g))) for s in parts}
+                t0 = time.perf_counter()
+                clone(opt, gen, rows["train"], tc.batch_size, args.epochs, loss_of(policy, g, parts["train"], off, gen, augment))
+                row = {"variant": variant, "augment": augment, "group": g, "epochs": args.epochs,
+                       "region_hidden": exp.train.policy.region_hidden,
+                       "train_samples": int(rows["train"].numel()), "val_samples": int(rows["val"].numel()),
+                       "train_agreement": agreement(policy, g, parts["train"], rows["train"], pools, off),
+                       "val_agreement": agreement(policy, g, parts["val"], rows["val"], pools, off),
+                       "seconds": time.perf_counter() - t0}
+                results.append(row)
+                print(json.dumps(row), flush=True)
+    report(args, results, "image channels, symmetries",
+           lambda r: f"{r['variant']}, {'augmented' if r['augment'] else 'none'}", region_every=args.region_every)
 
 
 if __name__ == "__main__":

@@ -72,3 +72,5 @@ def test_a_fractional_epoch_visits_that_share_of_each_levels_rows():
     assert want["cell"] < len(data["cell_action"]) * 2  # the quarter epoch did visit fewer rows
     with pytest.raises(ValueError, match="epoch_fraction: must lie in .*got 0.0"):
         bc.clone(policy, data, pools, epochs=1, batch_size=8, lr=1e-3, seed=0, epoch_fraction=0.0)
+    with pytest.raises(ValueError, match="augment: levels are 'cell' and 'region', got \\('cells',\\)"):
+        bc.clone(policy, data, pools, epochs=1, batch_size=8, lr=1e-3, seed=0, augment=("cells",))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -73,7 +75,6 @@ def test_checkpoint_from_before_cell_channels_loads_with_the_old_width(straight,
 
 def test_checkpoint_observing_other_image_channels_is_refused_naming_both_layouts(straight, tmp_path):
     """Same channel count, other meaning (a checkpoint of the first layout): refused, not loaded silently."""
-    from pathlib import Path
 
     from hmars_rl.config import to_dict
     from hmars_rl.envs.core import SearchCore
@@ -94,7 +95,6 @@ def test_checkpoint_observing_other_image_channels_is_refused_naming_both_layout
 
 
 def test_mappo_starts_from_an_imitation_checkpoint_in_a_new_run(straight, tmp_path):
-    from pathlib import Path
 
     from hmars_rl.config import to_dict
     from hmars_rl.trainers.train import start_from_imitation
@@ -165,3 +165,27 @@ def test_shipped_copy_keeps_the_team_and_drops_the_trainer(straight, tmp_path):
     assert "trainer" not in payload and "trainer" in load_checkpoint(straight["checkpoint"])
     for k, v in load_policy(path).state_dict().items():
         assert torch.equal(v, payload["policy"][k])
+
+
+def test_mix_levels_takes_one_level_of_one_group_from_the_donor_and_refuses_what_is_not_there(straight, tmp_path):
+    from hmars_rl.trainers.checkpoint import mix_levels
+
+    final, clone = straight["checkpoint"], Path(straight["run"]) / "imitation.pt"
+    a, b = load_checkpoint(final)["policy"], load_checkpoint(clone)["policy"]
+    mixed = mix_levels(final, clone, ["cell:drones"])
+    path = save_checkpoint(tmp_path / "mixed.pt", {k: v for k, v in mixed.items() if k != "versions"})
+    state = load_policy(path).state_dict()
+    moved = [k for k in a if k.startswith("groups.drones.cell.")]
+    assert moved and any(not torch.equal(a[k], b[k]) for k in moved)  # MAPPO changed them: the test can fail
+    for k in a:
+        assert torch.equal(state[k], b[k] if k in moved else a[k]), k
+    assert mixed["counters"]["mixed_from"]["take"] == ["cell:drones"]
+    with pytest.raises(CheckpointError, match="no group 'robots'.*drones, humans"):
+        mix_levels(final, clone, ["cell:robots"])
+    with pytest.raises(CheckpointError, match="cells: no such networks.*cell, cell_critic, region, region_critic"):
+        mix_levels(final, clone, ["cells"])
+    other = load_checkpoint(clone)
+    other["spec"]["window"] += 2
+    odd = save_checkpoint(tmp_path / "odd.pt", {k: v for k, v in other.items() if k != "versions"})
+    with pytest.raises(CheckpointError, match="different team specs"):
+        mix_levels(final, odd, ["cell"])

@@ -8,6 +8,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from hmars_rl.envs.symmetry import augment_cells, augment_regions, transform_pools
 from hmars_rl.policies.region import masked_logits, pool_by_world
 from hmars_rl.policies.team import TeamPolicy
 
@@ -37,7 +38,7 @@ def group_rows(data: dict[str, np.ndarray], prefix: str, agents: list[int]) -> n
 
 def clone(policy: TeamPolicy, data: dict[str, np.ndarray], pools: torch.Tensor, *, epochs: int, batch_size: int,
           lr: float, seed: int, log: Optional[Callable[[str, float, int], None]] = None, step0: int = 0,
-          progress=None, epoch_fraction: float = 1.0) -> dict[str, float]:
+          progress=None, epoch_fraction: float = 1.0, augment: tuple[str, ...] = ()) -> dict[str, float]:
     """Fit both levels of every group to the teacher's labels; returns the final training accuracies
     (over the rows each epoch visited).
 
@@ -46,12 +47,18 @@ def clone(policy: TeamPolicy, data: dict[str, np.ndarray], pools: torch.Tensor, 
     :param epoch_fraction: an epoch visits a fresh random ``epoch_fraction`` of each group's and
         level's rows (1: all of them), so an epoch over aggregated DAgger data can cost one round's
         worth of steps however many rounds came before.
+    :param augment: the levels (``"cell"``, ``"region"``) whose minibatches are cloned with each
+        sample under one of the square's eight symmetries, drawn per sample (:mod:`hmars_rl.envs.symmetry`); the
+        accuracies are then those on the transformed samples.
     """
     if not 0.0 < epoch_fraction <= 1.0:
         raise ValueError(f"epoch_fraction: must lie in (0, 1], got {epoch_fraction}")
+    if not set(augment) <= {"cell", "region"}:
+        raise ValueError(f"augment: levels are 'cell' and 'region', got {tuple(augment)}")
     gen = torch.Generator().manual_seed(seed)
     opt = torch.optim.Adam(policy.parameters(), lr=lr)
     tensors = {k: torch.from_numpy(v) for k, v in data.items()}
+    turned_pools = transform_pools(pools) if "region" in augment else None
     acc: dict[str, float] = {}
     for epoch in range(epochs):
         for g in policy.spec.groups:
@@ -65,11 +72,17 @@ def clone(policy: TeamPolicy, data: dict[str, np.ndarray], pools: torch.Tensor, 
                 for idx in _batches(rows.numel(), batch_size, gen, visit):
                     r = rows[idx]
                     if level == "cell":
-                        logits = cell_logits(policy, g, tensors["cell_window"][r], tensors["cell_mask"][r])
-                        target = tensors["cell_action"][r].long()
+                        window, mask, target = tensors["cell_window"][r], tensors["cell_mask"][r], tensors["cell_action"][r]
+                        if "cell" in augment:
+                            window, mask, target = augment_cells(window, mask, target, policy.spec.n_actions - 1, gen)
+                        logits = cell_logits(policy, g, window, mask)
+                        target = target.long()
                     else:
-                        logits = region_logits(policy, g, tensors["region_images"][r], tensors["region_world"][r].long(),
-                                               tensors["region_n_regions"][r].long(), pools)
+                        images, world, pool = tensors["region_images"][r], tensors["region_world"][r].long(), pools
+                        if "region" in augment:
+                            images, world = augment_regions(images, world, pools.shape[0], gen)
+                            pool = turned_pools
+                        logits = region_logits(policy, g, images, world, tensors["region_n_regions"][r].long(), pool)
                         target = tensors["region_target"][r].long()
                     loss = F.cross_entropy(logits, target)
                     opt.zero_grad()

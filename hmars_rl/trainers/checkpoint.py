@@ -109,3 +109,29 @@ def ship(src: str | Path, dst: str | Path) -> Path:
     without the trainer's state (optimiser, workers' simulators, generators), which only ``--resume`` needs."""
     payload = load_checkpoint(src)
     return save_checkpoint(dst, {k: v for k, v in payload.items() if k not in ("trainer", "versions")})
+
+
+def mix_levels(base: str | Path, donor: str | Path, take: list[str]) -> dict[str, Any]:
+    """The payload of checkpoint ``base`` with the networks ``take`` copied from checkpoint ``donor``:
+    which level (and group) makes one team better than another.
+
+    ``take`` names policy parts of the team (``cell``, ``region``, ``cell_critic``,
+    ``region_critic``), each optionally of one group (``cell:drones``). The counters record the mix.
+    """
+    a, b = load_checkpoint(base), load_checkpoint(donor)
+    if a["spec"] != b["spec"]:
+        raise CheckpointError(f"{base} and {donor} hold different team specs: {a['spec']} and {b['spec']}")
+    groups = list(dict.fromkeys(a["spec"]["agent_groups"]))
+    state = dict(a["policy"])
+    for item in take:
+        part, _, group = item.partition(":")
+        if group and group not in groups:
+            raise CheckpointError(f"{item}: no group {group!r} in {base} (its groups: {', '.join(groups)})")
+        prefixes = tuple(f"groups.{g}.{part}." for g in ([group] if group else groups))
+        keys = [k for k in b["policy"] if k.startswith(prefixes)]
+        if not keys:
+            parts = sorted({k.split(".")[2] for k in b["policy"] if k.startswith("groups.")})
+            raise CheckpointError(f"{item}: no such networks in {donor} (its parts: {', '.join(parts)})")
+        state.update({k: b["policy"][k] for k in keys})
+    counters = dict(a["counters"], mixed_from={"base": str(base), "donor": str(donor), "take": list(take)})
+    return {**{k: v for k, v in a.items() if k != "versions"}, "policy": state, "counters": counters}

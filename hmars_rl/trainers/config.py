@@ -36,9 +36,18 @@ class TeacherConfig:
     dagger_epoch_size: Literal["aggregate", "round"] = fld(
         "aggregate", "what a DAgger epoch visits: all the aggregated data (its cost grows with every round), "
                      "or a random sample of one round's size from it (the same cost every round)")
+    augment_cells: bool = fld(False, "clone the cell level on the egocentric window's eight symmetries (rotations and "
+                                     "mirrors, the moves permuted with them): one random symmetry per sample and minibatch")
+    augment_regions: bool = fld(False, "clone the region level on the images' eight symmetries (the pooling matrices "
+                                       "turned with them; a region's label is unchanged)")
     batch_size: int = fld(256, "minibatch size of cloning")
     lr: float = fld(1e-3, "Adam learning rate of cloning")
     workers: int = fld(2, "processes generating teacher data in parallel")
+
+    @property
+    def augmented_levels(self) -> tuple[str, ...]:
+        """The levels cloned under the eight symmetries (:func:`hmars_rl.trainers.bc.clone`'s ``augment``)."""
+        return tuple(level for level, on in (("cell", self.augment_cells), ("region", self.augment_regions)) if on)
 
     def validate(self) -> None:
         check_at_least(self, 1, "envs", "steps", "region_every", "bc_epochs", "dagger_epochs", "batch_size", "workers")

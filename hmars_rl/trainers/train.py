@@ -227,7 +227,7 @@ def _train(exp, cfg: TrainConfig, env_cfg: EnvConfig, *, resume: bool, progress:
         data = teacher.collect(env_cfg, cfg.train_maps, tc.envs, tc.steps, cfg.seed, tc.region_every, tc.workers)
         log("timers/teacher_s", time.perf_counter() - t0, 0)
         acc = bc.clone(policy, data, pools, epochs=tc.bc_epochs, batch_size=tc.batch_size, lr=tc.lr, seed=cfg.seed,
-                       log=log, progress=bar)
+                       log=log, progress=bar, augment=tc.augmented_levels)
         for r in range(tc.dagger_rounds):
             learner = {"spec": spec, "cfg": cfg.policy, "state": policy.state_dict()}
             new = teacher.collect(env_cfg, cfg.train_maps, tc.envs, tc.steps, cfg.seed + 1 + r, tc.region_every,
@@ -236,7 +236,8 @@ def _train(exp, cfg: TrainConfig, env_cfg: EnvConfig, *, resume: bool, progress:
             rounds_held = r + 2  # the teacher's own rollout and r + 1 DAgger rounds, each the same size
             acc = bc.clone(policy, data, pools, epochs=tc.dagger_epochs, batch_size=tc.batch_size, lr=tc.lr,
                            seed=cfg.seed + 1 + r, log=log, step0=tc.bc_epochs + r * tc.dagger_epochs, progress=bar,
-                           epoch_fraction=1.0 / rounds_held if tc.dagger_epoch_size == "round" else 1.0)
+                           epoch_fraction=1.0 / rounds_held if tc.dagger_epoch_size == "round" else 1.0,
+                           augment=tc.augmented_levels)
         bar.close()
         counters.update(phase="imitation", teacher_samples=int(len(data["cell_action"])), teacher_agreement=acc)
         say("imitation: teacher agreement " + ", ".join(f"{k} {v:.3f}" for k, v in acc.items()))
