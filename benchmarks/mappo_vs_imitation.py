@@ -11,6 +11,11 @@ seed shared), and each variant is compared with imitation pair by pair
     .venv/bin/python benchmarks/mappo_vs_imitation.py RUN/imitation.pt --iterations 40 \\
         --variants default: kl_held:kl_decay_iterations=1000000 --json docs/mappo_vs_imitation.json
 
+``--reference [LABEL=]CKPT ...`` adds teams trained elsewhere (the shipped one, an earlier run's
+variants) to the same episodes, and every team is then also compared with the first of them.
+``--heldout-seed 200000`` plays validation maps instead of the held-out test maps, so that
+schedules are chosen without looking at the maps the targets are measured on.
+
 The training episodes' means (``charts/episode_defused`` on the training maps) are reported per
 block of iterations beside the held-out figures, to show the trend within a run.
 """
@@ -35,6 +40,16 @@ def parse_variant(text: str) -> tuple[str, dict]:
             raise SystemExit(f"variant {text!r}: expected field=value, got {item!r}")
         overrides[key] = yaml.safe_load(value)
     return name, overrides
+
+
+def parse_reference(text: str) -> tuple[str, str]:
+    """``LABEL=CKPT`` or ``CKPT`` (labelled ``reference``) -> (label, path)."""
+    label, sep, path = text.rpartition("=")
+    if not sep:
+        return "reference", text
+    if not label or not path:
+        raise argparse.ArgumentTypeError(f"--reference: expected LABEL=CKPT or CKPT, got {text!r}")
+    return label, path
 
 
 def run_variant(imitation: str, work: Path, name: str, overrides: dict, iterations: int,
@@ -88,9 +103,9 @@ def plot_curves(path: str, runs: dict, report: dict, args) -> None:
         mean = [v["mean"] for v in rows]
         ax.errorbar(its, mean, yerr=[[m - v["ci95"][0] for m, v in zip(mean, rows)],
                                      [v["ci95"][1] - m for m, v in zip(mean, rows)]], marker="o", capsize=3, label=name)
-    if args.reference:
-        ref = row(args.reference)
-        ax.axhspan(ref["ci95"][0], ref["ci95"][1], color="grey", alpha=0.2, label=f"reference ({args.reference})")
+    for label, path in args.reference[:1]:
+        ref = row(path)
+        ax.axhspan(ref["ci95"][0], ref["ci95"][1], color="grey", alpha=0.2, label=f"{label} ({path})")
     ax.set_xlabel("MAPPO iterations (2,048 env-steps each)")
     ax.set_ylabel(f"defused mines, {args.maps} held-out maps x {args.repeats}")
     ax.legend(fontsize=8)
@@ -104,11 +119,16 @@ def main() -> None:
     ap.add_argument("--variants", nargs="+", default=["default:"], help="name:field=value,... over train.ppo")
     ap.add_argument("--iterations", type=int, default=40)
     ap.add_argument("--maps", type=int, default=50, help="held-out maps of the paired evaluation")
+    ap.add_argument("--heldout-seed", type=int, default=100000,
+                    help="first map seed of the paired evaluation (100000: the held-out test maps; another range, "
+                         "e.g. 200000, gives validation maps to compare schedules on without touching the test maps)")
     ap.add_argument("--repeats", type=int, default=1, help="episodes per held-out map (other mines and choices)")
     ap.add_argument("--blocks", type=int, default=4, help="blocks of iterations for the training trend")
     ap.add_argument("--eval-every", type=int, default=0,
                     help="also evaluate a checkpoint every N iterations (a held-out learning curve); 0: the last only")
-    ap.add_argument("--reference", default=None, help="a further checkpoint to play the same episodes (e.g. the shipped one)")
+    ap.add_argument("--reference", nargs="+", default=[], type=parse_reference, metavar="[LABEL=]CKPT",
+                    help="further checkpoints to play the same episodes (e.g. the shipped one, or a variant of an "
+                         "earlier run); every team is also compared with the first of them, pair by pair")
     ap.add_argument("--work", default=None, help="folder of the variants' runs (kept); default a temporary one")
     ap.add_argument("--plot", default=None, help="PNG of held-out defused mines against MAPPO iterations")
     ap.add_argument("--json", default=None)
@@ -116,9 +136,12 @@ def main() -> None:
 
     import numpy as np
 
-    from hmars_rl.evaluation.evaluate import evaluate, format_comparison
+    from hmars_rl.evaluation.evaluate import compare_to_first, evaluate, format_comparison
     from hmars_rl.trainers.train import env_of_checkpoint
 
+    missing = [path for _, path in args.reference if not Path(path).is_file()]
+    if missing or not Path(args.imitation).is_file():
+        ap.error(f"no such checkpoint: {', '.join(missing or [args.imitation])}")
     variants = [parse_variant(v) for v in args.variants]
     work = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="mappo_vs_bc_"))
     runs = {}
@@ -132,13 +155,12 @@ def main() -> None:
         print(f"{name}: trained {runs[name]['train_s']:.0f} s; training episodes' defused by block "
               + ", ".join(f"{b:.2f}" for b in blocks), flush=True)
     names = {args.imitation: "imitation"}
-    if args.reference:
-        names[args.reference] = "reference"
+    names.update({path: label for label, path in args.reference})
     for name, r in runs.items():
         names.update({c: name if c == r["checkpoint"] else f"{name}@{it}" for it, c in r["checkpoints"].items()})
     checkpoints = list(names)
     report = evaluate(env_of_checkpoint(args.imitation), checkpoints, n_maps=args.maps, planners=["learned"],
-                      repeats=args.repeats)
+                      repeats=args.repeats, heldout_seed=args.heldout_seed)
     lines = ["| team | defused | confirmed | defused - imitation (paired) |", "|---|---|---|---|"]
     fmt = lambda v, sign="": f"{v['mean']:{sign}.2f} [{v['ci95'][0]:{sign}.2f}, {v['ci95'][1]:{sign}.2f}]"  # noqa: E731
     for c in checkpoints:
@@ -148,14 +170,21 @@ def main() -> None:
         lines.append(f"| {names[c]} | {fmt(row['defused'])} | {fmt(row['confirmed'])} | {diff} |")
     print("\n".join(lines))
     print(format_comparison(args.imitation, report["versus_first"]))
+    versus_reference = {}
+    if args.reference:
+        first = args.reference[0][1]
+        versus_reference = compare_to_first(report["episodes"], [first] + [c for c in checkpoints if c != first])
+        print(format_comparison(first, versus_reference))
     if args.plot:
         plot_curves(args.plot, runs, report, args)
     if args.json:
         out = {"imitation": args.imitation, "iterations": args.iterations, "maps": args.maps,
-               "repeats": args.repeats, "variants": runs,
+               "heldout_seed": args.heldout_seed, "repeats": args.repeats, "variants": runs,
                "per_team": {names[c]: report["per_seed"][c]["learned"] for c in checkpoints},
                "versus_imitation": {names[c]: v for c, v in report["versus_first"].items()},
-               "reference": args.reference, "eval_every": args.eval_every,
+               "reference": [{"label": label, "path": path} for label, path in args.reference],
+               "versus_first_reference": {names[c]: v for c, v in versus_reference.items()},
+               "eval_every": args.eval_every,
                "when": time.strftime("%Y-%m-%d %H:%M")}
         Path(args.json).write_text(json.dumps(out, indent=1))
 
