@@ -107,7 +107,7 @@ def plot_curves(path: str, runs: dict, report: dict, args) -> None:
         ref = row(path)
         ax.axhspan(ref["ci95"][0], ref["ci95"][1], color="grey", alpha=0.2, label=f"{label} ({path})")
     ax.set_xlabel("MAPPO iterations (2,048 env-steps each)")
-    ax.set_ylabel(f"defused mines, {args.maps} held-out maps x {args.repeats}")
+    ax.set_ylabel(f"defused mines, {args.maps} maps (seeds {args.heldout_seed}+) x {args.repeats}")
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
