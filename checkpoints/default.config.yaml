@@ -87,6 +87,8 @@ train:
     dagger_beta: 0.5
     dagger_epochs: 4
     dagger_epoch_size: aggregate
+    augment_cells: false
+    augment_regions: false
     batch_size: 256
     lr: 0.001
     workers: 2
@@ -94,7 +96,7 @@ train:
     iterations: 80
     envs: 32
     rollout_steps: 64
-    epochs: 3
+    epochs: 1
     minibatch_size: 1024
     lr: 0.0003
     gamma: 0.99

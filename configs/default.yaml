@@ -90,7 +90,7 @@ train:                      # `make train`: imitation of tabular H-MARS, then MA
     iterations: 80          # 20 gave no measurable gain over imitation, 80 with the KL over 60 did (docs/BENCHMARKS.md)
     envs: 32
     rollout_steps: 64
-    epochs: 3
+    epochs: 1               # one pass per rollout learned as much as three, at 1.55x the throughput (docs/BENCHMARKS.md)
     minibatch_size: 1024
     lr: 0.0003
     gamma: 0.99

@@ -10,4 +10,5 @@ train:
     dagger_rounds: 6
   ppo:
     iterations: 200
+    epochs: 3               # the long run's figures (docs/BENCHMARKS.md) were measured with three
     kl_decay_iterations: 100

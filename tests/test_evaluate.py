@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from hmars_rl.evaluation.evaluate import compare_to_first, paired_difference, paired_ratio
+from hmars_rl.evaluation.evaluate import compare_to_first, format_comparison, paired_difference, paired_ratio
 
 
 def test_paired_difference_matches_scipys_paired_t_interval():
@@ -57,6 +57,46 @@ def test_paired_ratio_with_groups_resamples_whole_maps():
     assert grouped["ratio"] == pytest.approx(num.sum() / den.sum()) == naive["ratio"]
     width = lambda r: r["ci95"][1] - r["ci95"][0]  # noqa: E731
     assert width(grouped) > 1.3 * width(naive)
+
+
+def test_paired_ratio_on_two_named_maps_resamples_episodes_within_each_map():
+    """Two fixed maps of 20 episodes each: resampling the two maps as units gives a degenerate
+    interval (three possible ratios); the stratified bootstrap matches a loop that resamples
+    each map's episodes apart, and keeps each map's share of the episodes."""
+    rng = np.random.default_rng(5)
+    maps = np.repeat(["Berlin", "Paris"], 20)
+    den = rng.integers(1, 5, 40).astype(float)
+    num = np.round(den * np.where(maps == "Berlin", 0.3, 0.7) + rng.normal(0, 0.5, 40)).clip(0)
+    units = [f"{m}#{i}" for i, m in enumerate(maps)]
+    got = paired_ratio(num, den, groups=units, strata=list(maps))
+    by_map = paired_ratio(num, den, groups=list(maps))
+    assert got["ratio"] == pytest.approx(num.sum() / den.sum()) == by_map["ratio"]
+    loop_rng, boots = np.random.default_rng(9), []
+    for _ in range(2000):
+        take = np.concatenate([loop_rng.choice(np.flatnonzero(maps == m), 20) for m in ("Berlin", "Paris")])
+        boots.append(num[take].sum() / den[take].sum())
+    ref = np.percentile(boots, [2.5, 97.5])
+    assert got["ci95"] == pytest.approx(list(ref), abs=0.03)
+    only = {m: num[maps == m].sum() / den[maps == m].sum() for m in ("Berlin", "Paris")}
+    degenerate = [only["Berlin"], got["ratio"], only["Paris"]]  # all a 2-map bootstrap can draw
+    assert all(min(abs(b - d) for d in degenerate) < 1e-9 for b in by_map["ci95"])
+    assert not any(min(abs(b - d) for d in degenerate) < 1e-9 for b in got["ci95"])
+
+
+def test_comparison_on_named_maps_is_over_episodes_not_over_the_few_maps():
+    def ep(ckpt, m, seed, defused):
+        return {"planner": "learned", "checkpoint": ckpt, "map": m, "seed": seed, "unit": f"{m}#{seed}",
+                "defused": defused, "confirmed": 0.0}
+
+    rng = np.random.default_rng(4)
+    gains = rng.normal(0.3, 1.0, 40)
+    episodes = [ep("a", m, s, 2.0) for m in ("Berlin", "Paris") for s in range(20)]
+    episodes += [ep("b", m, s, 2.0 + gains[20 * i + s]) for i, m in enumerate(("Berlin", "Paris")) for s in range(20)]
+    diff = compare_to_first(episodes, ["a", "b"])["b"]["defused"]
+    ci = stats.ttest_1samp(gains, 0.0).confidence_interval(0.95)
+    assert diff["unit"] == "episode" and diff["units"] == 40 and diff["maps"] == 2
+    assert diff["ci95"] == pytest.approx([ci.low, ci.high])
+    assert "40 episodes of 2 fixed maps" in format_comparison("a", {"b": {"defused": diff}})
 
 
 def test_comparison_pairs_episodes_by_map_and_seed_not_by_order():

@@ -3,7 +3,8 @@
 Every (map, seed) is played once by each planner in the interaction loop (compliant humans:
 they do what their guidance says), with the same mines for all planners. Reported: per
 planner mean and 95% CI of mines confirmed and defused, the learned team's totals as a
-fraction of the teacher's (ratio of sums, 95% CI from a paired bootstrap over maps), and
+fraction of the teacher's (ratio of sums, 95% CI from a paired bootstrap over procedural maps,
+or over the episodes of each named map), and
 decision latency (median and p95 of one call planning all agents). Episodes run in worker
 processes, one torch thread each.
 """
@@ -64,22 +65,34 @@ def _episode(args: tuple) -> dict:
             "seconds": time.perf_counter() - t0, **log.summary()}
 
 
-def paired_ratio(num: Sequence[float], den: Sequence[float], *, groups: Optional[Sequence] = None, seed: int = 0,
-                 n_boot: int = 2000) -> dict:
+def paired_ratio(num: Sequence[float], den: Sequence[float], *, groups: Optional[Sequence] = None,
+                 strata: Optional[Sequence] = None, seed: int = 0, n_boot: int = 2000) -> dict:
     """sum(num) / sum(den) with a 95% paired-bootstrap CI.
 
     The bootstrap resamples pairs, or with ``groups`` (each pair's map) whole maps with all
-    their episodes: episodes on one map are not independent of each other (``repeats``)."""
+    their episodes: episodes on one map are not independent of each other (``repeats``). With
+    ``strata`` (each pair's, constant within a group) it resamples within each stratum, as many
+    groups as the stratum holds: the named maps of ``hmars eval --map`` are the question asked,
+    not a sample of maps, so only their episodes are resampled."""
     a, b = np.asarray(num, float), np.asarray(den, float)
+    s = np.zeros(len(a), int) if strata is None else np.unique(np.asarray(strata), return_inverse=True)[1]
     if groups is not None:
         _, which = np.unique(np.asarray(groups), return_inverse=True)
         a, b = np.bincount(which, weights=a), np.bincount(which, weights=b)
+        s = (np.bincount(which, weights=s, minlength=len(a)) // np.bincount(which)).astype(int)
     if b.sum() <= 0:
         return {"ratio": float("nan"), "ci95": [float("nan"), float("nan")]}
     rng = np.random.default_rng(seed)
-    idx = rng.integers(0, len(a), (n_boot, len(a)))
+    idx = np.concatenate([rng.choice(np.flatnonzero(s == k), (n_boot, int((s == k).sum()))) for k in np.unique(s)], axis=1)
     boots = a[idx].sum(1) / np.maximum(b[idx].sum(1), 1e-12)
     return {"ratio": float(a.sum() / b.sum()), "ci95": [float(np.percentile(boots, 2.5)), float(np.percentile(boots, 97.5))]}
+
+
+def sampling_unit(episode: dict) -> str:
+    """What the intervals treat as one independent draw: a procedural map with all its episodes
+    (``repeats`` share the map), or one episode of a named map (the map is fixed, its mines and
+    choices are drawn). Episodes recorded before this field existed count by map."""
+    return episode.get("unit", episode["map"])
 
 
 def paired_difference(a: Sequence[float], b: Sequence[float]) -> dict:
@@ -103,12 +116,14 @@ def compare_to_first(episodes: list[dict], checkpoints: Sequence[str]) -> dict:
     for c in checkpoints[1:]:
         keys = sorted(set(base) & set(by[c]))
         out[c] = {}
+        named = any(sampling_unit(base[k]) != k[0] for k in keys)
         for m in ("confirmed", "defused"):
-            per_map: dict[str, list[float]] = {}
+            per_unit: dict[str, list[float]] = {}
             for k in keys:
-                per_map.setdefault(k[0], []).append(by[c][k][m] - base[k][m])
-            means = [float(np.mean(v)) for v in per_map.values()]
-            out[c][m] = {**paired_difference(means, [0.0] * len(means)), "n": len(keys), "maps": len(means)}
+                per_unit.setdefault(sampling_unit(base[k]), []).append(by[c][k][m] - base[k][m])
+            means = [float(np.mean(v)) for v in per_unit.values()]
+            out[c][m] = {**paired_difference(means, [0.0] * len(means)), "n": len(keys),
+                         "maps": len({k[0] for k in keys}), "units": len(means), "unit": "episode" if named else "map"}
     return out
 
 
@@ -151,6 +166,7 @@ def evaluate(env_config: EnvConfig, checkpoint: str | Sequence[str], *, maps: Op
         played = list(tqdm(pool.map(_episode, jobs), total=len(jobs), desc="eval", disable=not progress))
     for job, ep in zip(jobs, played):
         ep["checkpoint"] = job[6] if job[3] == "learned" else None
+        ep["unit"] = f"{ep['map']}#{ep['seed']}" if maps else ep["map"]
     if len(checkpoints) == 1:
         return {"steps": steps, "episodes": played, "summary": summarise(played)}
     return {"steps": steps, "episodes": played, **summarise_seeds(played, checkpoints)}
@@ -175,7 +191,8 @@ def summarise(episodes: list[dict]) -> dict:
             for metric in ("confirmed", "defused"):
                 out["learned"][f"{metric}_vs_{ref}"] = paired_ratio([by["learned"][k][metric] for k in keys],
                                                                     [by[ref][k][metric] for k in keys],
-                                                                    groups=[k[0] for k in keys])
+                                                                    groups=[sampling_unit(by["learned"][k]) for k in keys],
+                                                                    strata=[k[0] for k in keys])
     return out
 
 
@@ -218,8 +235,10 @@ def format_comparison(first: str, versus: dict) -> str:
     lines = []
     for c, metrics in versus.items():
         for metric, v in metrics.items():
+            over = (f"the interval over {v['n']} episodes of {v['maps']} fixed maps" if v.get("unit") == "episode"
+                    else f"the interval over {v.get('maps', v['n'])} maps")
             lines.append(f"{c} - {first}, {metric}: {v['mean']:+.2f} [{v['ci95'][0]:+.2f}, {v['ci95'][1]:+.2f}] "
-                         f"(paired over {v['n']} episodes; the interval over {v.get('maps', v['n'])} maps)")
+                         f"(paired over {v['n']} episodes; {over})")
     return "\n".join(lines)
 
 
