@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from hmars_rl.evaluation.evaluate import compare_to_first, format_comparison, paired_difference, paired_ratio
+from hmars_rl.evaluation.evaluate import compare_to_first, format_comparison, paired_difference, paired_ratio, summarise
 
 
 def test_paired_difference_matches_scipys_paired_t_interval():
@@ -97,6 +97,33 @@ def test_comparison_on_named_maps_is_over_episodes_not_over_the_few_maps():
     assert diff["unit"] == "episode" and diff["units"] == 40 and diff["maps"] == 2
     assert diff["ci95"] == pytest.approx([ci.low, ci.high])
     assert "40 episodes of 2 fixed maps" in format_comparison("a", {"b": {"defused": diff}})
+
+
+def _episodes(planner, maps, defused, unit):
+    return [{"planner": planner, "checkpoint": "c" if planner == "learned" else None, "map": m, "seed": s,
+             "unit": unit(m, s), "defused": d, "confirmed": d, "replan_ms_median": 1.0, "replan_ms_p95": 1.0}
+            for (m, s), d in zip(maps, defused)]
+
+
+def test_summary_ratio_intervals_resample_procedural_maps_as_one_pool_and_named_maps_apart():
+    """Through ``summarise``, as ``hmars eval`` and the training job report: one episode on each
+    of 30 procedural maps is the plain pair bootstrap; 2 named maps x 15 episodes resample
+    episodes within each map. Neither interval may collapse to the ratio itself."""
+    rng = np.random.default_rng(8)
+    den = rng.integers(4, 9, 30).astype(float)
+    num = np.clip(den - rng.integers(0, 3, 30), 0, None)
+    procedural = [(f"procedural+{i}", i) for i in range(30)]
+    eps = _episodes("learned", procedural, num, lambda m, s: m) + _episodes("hmars", procedural, den, lambda m, s: m)
+    got = summarise(eps)["learned"]["defused_vs_hmars"]
+    order = sorted(range(30), key=lambda i: procedural[i][0])  # the maps by name, as summarise keys them
+    assert got == paired_ratio(num[order], den[order])  # resampled as one pool
+    assert got["ci95"][0] < got["ratio"] < got["ci95"][1]
+    named = [(m, s) for m in ("Berlin_0_256", "Paris_1_256") for s in range(15)]
+    eps = (_episodes("learned", named, num, lambda m, s: f"{m}#{s}")
+           + _episodes("hmars", named, den, lambda m, s: f"{m}#{s}"))
+    got = summarise(eps)["learned"]["defused_vs_hmars"]
+    assert got["ci95"][0] < got["ratio"] < got["ci95"][1]
+    assert got["ratio"] == pytest.approx(num.sum() / den.sum())
 
 
 def test_comparison_pairs_episodes_by_map_and_seed_not_by_order():

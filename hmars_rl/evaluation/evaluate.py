@@ -95,6 +95,12 @@ def sampling_unit(episode: dict) -> str:
     return episode.get("unit", episode["map"])
 
 
+def sampling_stratum(episode: dict) -> str:
+    """Where the bootstrap draws an episode's unit from: the procedural maps are one pool, each
+    named map is its own (it keeps its share of the episodes)."""
+    return episode["map"] if sampling_unit(episode) != episode["map"] else ""
+
+
 def paired_difference(a: Sequence[float], b: Sequence[float]) -> dict:
     """mean(a - b) over the same episodes, with its 95% paired Student-t CI (``n`` pairs)."""
     m, lo, hi = mean_ci(np.asarray(a, float) - np.asarray(b, float))
@@ -192,7 +198,7 @@ def summarise(episodes: list[dict]) -> dict:
                 out["learned"][f"{metric}_vs_{ref}"] = paired_ratio([by["learned"][k][metric] for k in keys],
                                                                     [by[ref][k][metric] for k in keys],
                                                                     groups=[sampling_unit(by["learned"][k]) for k in keys],
-                                                                    strata=[k[0] for k in keys])
+                                                                    strata=[sampling_stratum(by["learned"][k]) for k in keys])
     return out
 
 
