@@ -77,9 +77,8 @@ def paired_ratio(num: Sequence[float], den: Sequence[float], *, groups: Optional
     a, b = np.asarray(num, float), np.asarray(den, float)
     s = np.zeros(len(a), int) if strata is None else np.unique(np.asarray(strata), return_inverse=True)[1]
     if groups is not None:
-        _, which = np.unique(np.asarray(groups), return_inverse=True)
-        a, b = np.bincount(which, weights=a), np.bincount(which, weights=b)
-        s = (np.bincount(which, weights=s, minlength=len(a)) // np.bincount(which)).astype(int)
+        _, first, which = np.unique(np.asarray(groups), return_index=True, return_inverse=True)
+        a, b, s = np.bincount(which, weights=a), np.bincount(which, weights=b), s[first]
     if b.sum() <= 0:
         return {"ratio": float("nan"), "ci95": [float("nan"), float("nan")]}
     rng = np.random.default_rng(seed)
@@ -122,7 +121,7 @@ def compare_to_first(episodes: list[dict], checkpoints: Sequence[str]) -> dict:
     for c in checkpoints[1:]:
         keys = sorted(set(base) & set(by[c]))
         out[c] = {}
-        named = any(sampling_unit(base[k]) != k[0] for k in keys)
+        named = any(sampling_stratum(base[k]) for k in keys)
         for m in ("confirmed", "defused"):
             per_unit: dict[str, list[float]] = {}
             for k in keys:
