@@ -103,9 +103,9 @@ def plot_curves(path: str, runs: dict, report: dict, args) -> None:
         mean = [v["mean"] for v in rows]
         ax.errorbar(its, mean, yerr=[[m - v["ci95"][0] for m, v in zip(mean, rows)],
                                      [v["ci95"][1] - m for m, v in zip(mean, rows)]], marker="o", capsize=3, label=name)
-    for label, path in args.reference[:1]:
-        ref = row(path)
-        ax.axhspan(ref["ci95"][0], ref["ci95"][1], color="grey", alpha=0.2, label=f"{label} ({path})")
+    for label, ckpt in args.reference[:1]:
+        ref = row(ckpt)
+        ax.axhspan(ref["ci95"][0], ref["ci95"][1], color="grey", alpha=0.2, label=f"{label} ({ckpt})")
     ax.set_xlabel("MAPPO iterations (2,048 env-steps each)")
     ax.set_ylabel(f"defused mines, {args.maps} maps (seeds {args.heldout_seed}+) x {args.repeats}")
     ax.legend(fontsize=8)
@@ -175,9 +175,7 @@ def main() -> None:
         first = args.reference[0][1]
         versus_reference = compare_to_first(report["episodes"], [first] + [c for c in checkpoints if c != first])
         print(format_comparison(first, versus_reference))
-    if args.plot:
-        plot_curves(args.plot, runs, report, args)
-    if args.json:
+    if args.json:  # before the plot: a plotting error must not lose the evaluation
         out = {"imitation": args.imitation, "iterations": args.iterations, "maps": args.maps,
                "heldout_seed": args.heldout_seed, "repeats": args.repeats, "variants": runs,
                "per_team": {names[c]: report["per_seed"][c]["learned"] for c in checkpoints},
@@ -187,6 +185,8 @@ def main() -> None:
                "eval_every": args.eval_every,
                "when": time.strftime("%Y-%m-%d %H:%M")}
         Path(args.json).write_text(json.dumps(out, indent=1))
+    if args.plot:
+        plot_curves(args.plot, runs, report, args)
 
 
 if __name__ == "__main__":

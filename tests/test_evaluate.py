@@ -183,3 +183,23 @@ def test_repeats_play_each_held_out_map_with_other_seeds_and_are_refused_on_name
     assert played == [("procedural+0", 0), ("procedural+0", 2), ("procedural+1", 1), ("procedural+1", 3)]
     with pytest.raises(ConfigError, match="repeats: 2"):
         evaluate(env, "unused.pt", maps=["Boston_0_256"], n_maps=1, repeats=2, planners=["random"], workers=1)
+
+
+def test_learning_curve_plot_with_a_labelled_reference_writes_the_png(tmp_path):
+    """benchmarks/mappo_vs_imitation.py --plot with --reference LABEL=CKPT once crashed after the
+    whole evaluation (the reference's path shadowed the PNG's)."""
+    import argparse
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "mappo_vs_imitation", Path(__file__).resolve().parents[1] / "benchmarks" / "mappo_vs_imitation.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    row = {"learned": {"defused": {"mean": 6.0, "ci95": [5.8, 6.2]}}}
+    report = {"per_seed": {"imitation.pt": row, "a.pt": row, "ref.pt": row}}
+    args = argparse.Namespace(imitation="imitation.pt", reference=[("shipped", "ref.pt")], maps=50,
+                              heldout_seed=200000, repeats=4)
+    out = tmp_path / "curve.png"
+    bench.plot_curves(str(out), {"v": {"checkpoints": {80: "a.pt"}}}, report, args)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
