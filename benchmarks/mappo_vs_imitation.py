@@ -11,6 +11,10 @@ seed shared), and each variant is compared with imitation pair by pair
     .venv/bin/python benchmarks/mappo_vs_imitation.py RUN/imitation.pt --iterations 40 \\
         --variants default: kl_held:kl_decay_iterations=1000000 --json docs/mappo_vs_imitation.json
 
+The overrides apply over the imitation checkpoint's stored ``train.ppo``, not over today's
+defaults; each variant prints where the two differ (``default:`` on a clone from before a change
+of the defaults trains the old schedule).
+
 ``--reference [LABEL=]CKPT ...`` adds teams trained elsewhere (the shipped one, an earlier run's
 variants) to the same episodes, and every team is then also compared with the first of them.
 ``--heldout-seed 200000`` plays validation maps instead of the held-out test maps, so that
@@ -52,6 +56,19 @@ def parse_reference(text: str) -> tuple[str, str]:
     return label, path
 
 
+def ppo_differences(name: str, ppo: dict) -> str:
+    """Where a variant's ``train.ppo`` differs from today's defaults: the overrides apply over the
+    imitation checkpoint's stored config, which predates later changes of the defaults (e.g. a
+    clone from before 2026-12-16 stores ``epochs: 3``), so ``default:`` means its schedule."""
+    from hmars_rl.config import to_dict
+    from hmars_rl.trainers.config import PPOConfig
+
+    now = to_dict(PPOConfig())
+    diff = {k: v for k, v in ppo.items() if k != "iterations" and now.get(k) != v}
+    return f"{name}: train.ppo as today's defaults" if not diff else \
+        f"{name}: train.ppo differs from today's defaults in " + ", ".join(f"{k}={v} (now {now.get(k)})" for k, v in diff.items())
+
+
 def run_variant(imitation: str, work: Path, name: str, overrides: dict, iterations: int,
                 eval_every: int = 0) -> tuple[dict[int, str], list]:
     """MAPPO from the imitation checkpoint with ``overrides``; its checkpoints to evaluate by
@@ -67,6 +84,7 @@ def run_variant(imitation: str, work: Path, name: str, overrides: dict, iteratio
     cfg["train"] = {**cfg["train"], "name": name, "runs_dir": str(work), "checkpoint_every": every,
                     "keep_checkpoints": -(-iterations // every) + 1}
     cfg["train"]["ppo"] = {**cfg["train"]["ppo"], **overrides, "iterations": iterations}
+    print(ppo_differences(name, cfg["train"]["ppo"]))
     cfg["train"]["eval"] = {**cfg["train"]["eval"], "maps": 0}
     exp = from_dict(ExperimentConfig, cfg)  # validated: a bad override names its field
     start_from_imitation(imitation, work / name, cfg)

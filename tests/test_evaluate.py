@@ -185,10 +185,8 @@ def test_repeats_play_each_held_out_map_with_other_seeds_and_are_refused_on_name
         evaluate(env, "unused.pt", maps=["Boston_0_256"], n_maps=1, repeats=2, planners=["random"], workers=1)
 
 
-def test_learning_curve_plot_with_a_labelled_reference_writes_the_png(tmp_path):
-    """benchmarks/mappo_vs_imitation.py --plot with --reference LABEL=CKPT once crashed after the
-    whole evaluation (the reference's path shadowed the PNG's)."""
-    import argparse
+def _mappo_benchmark():
+    """benchmarks/mappo_vs_imitation.py as a module (benchmarks/ is not a package)."""
     import importlib.util
     from pathlib import Path
 
@@ -196,6 +194,15 @@ def test_learning_curve_plot_with_a_labelled_reference_writes_the_png(tmp_path):
         "mappo_vs_imitation", Path(__file__).resolve().parents[1] / "benchmarks" / "mappo_vs_imitation.py")
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
+    return bench
+
+
+def test_learning_curve_plot_with_a_labelled_reference_writes_the_png(tmp_path):
+    """benchmarks/mappo_vs_imitation.py --plot with --reference LABEL=CKPT once crashed after the
+    whole evaluation (the reference's path shadowed the PNG's)."""
+    import argparse
+
+    bench = _mappo_benchmark()
     row = {"learned": {"defused": {"mean": 6.0, "ci95": [5.8, 6.2]}}}
     report = {"per_seed": {"imitation.pt": row, "a.pt": row, "ref.pt": row}}
     args = argparse.Namespace(imitation="imitation.pt", reference=[("shipped", "ref.pt")], maps=50,
@@ -203,3 +210,16 @@ def test_learning_curve_plot_with_a_labelled_reference_writes_the_png(tmp_path):
     out = tmp_path / "curve.png"
     bench.plot_curves(str(out), {"v": {"checkpoints": {80: "a.pt"}}}, report, args)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+
+def test_mappo_variant_names_where_its_ppo_differs_from_todays_defaults():
+    """A clone stored before the default became one epoch trains three under ``default:``."""
+    from hmars_rl.config import to_dict
+    from hmars_rl.trainers.config import PPOConfig
+
+    bench = _mappo_benchmark()
+    today = to_dict(PPOConfig())
+    assert bench.ppo_differences("v", {**today, "iterations": 7}) == "v: train.ppo as today's defaults"
+    stale = bench.ppo_differences("v", {**today, "epochs": 3})
+    assert "epochs=3 (now 1)" in stale and "iterations" not in stale
