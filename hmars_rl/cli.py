@@ -214,7 +214,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_eval(args: argparse.Namespace) -> int:
     from hmars_rl.evaluation.evaluate import evaluate, format_comparison, format_seeds_table, format_table
     from hmars_rl.experiment import load_config
-    from hmars_rl.trainers.train import env_of_checkpoint
+    from hmars_rl.trainers.train import env_of_checkpoint, why_not_seeds
 
     envs = [env_of_checkpoint(c) for c in args.checkpoint]
     for c, e in zip(args.checkpoint[1:], envs[1:]):
@@ -233,7 +233,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if report["summary"]:
         print(format_table(report["summary"]))
     if "across_seeds" in report:
-        print(format_seeds_table(report["per_seed"], report["across_seeds"]))
+        not_seeds = why_not_seeds(args.checkpoint)
+        if not_seeds:
+            report["across_seeds"]["not_seeds_of_one_config"] = not_seeds
+        print(format_seeds_table(report["per_seed"], report["across_seeds"], not_seeds))
         print(format_comparison(args.checkpoint[0], report["versus_first"]))
     write_json(args.json, report)
     return 0

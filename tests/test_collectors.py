@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -192,6 +193,29 @@ def test_hmars_eval_aggregates_checkpoints_across_seeds(sweep, tmp_path, capsys)
     means = [report["per_seed"][c]["learned"]["defused"]["mean"] for c in (first, second)]
     assert diff["n"] == 2 and diff["mean"] == pytest.approx(means[1] - means[0])  # same episodes: paired
     assert f"{second} - {first}, defused" in text
+
+
+def test_only_seeds_of_one_config_get_a_mean_across_seeds(sweep, tmp_path):
+    from hmars_rl.evaluation.evaluate import format_seeds_table
+    from hmars_rl.trainers.checkpoint import save_checkpoint
+    from hmars_rl.trainers.train import why_not_seeds
+
+    _, out = sweep
+    first, second = out["checkpoints"]
+    assert why_not_seeds([first, second]) is None
+    assert "train.seed repeats" in why_not_seeds([first, first])
+    clone = str(Path(first).parent.parent / "imitation.pt")
+    assert "phase, iteration" in why_not_seeds([first, clone])  # one run's clone and its MAPPO team
+    other = load_checkpoint(second)
+    other["config"]["train"]["ppo"]["epochs"] += 1
+    changed = save_checkpoint(tmp_path / "other.pt", other)
+    assert "train.ppo.epochs" in why_not_seeds([first, str(changed)])
+    row = {"mean": 1.0, "ci95": [0.5, 1.5]}
+    per_seed = {c: {"learned": {"confirmed": row, "defused": row}} for c in (first, str(changed))}
+    across = {"seeds": 2, "confirmed": row, "defused": row}
+    assert "mean of 2 runs" in format_seeds_table(per_seed, across)
+    table = format_seeds_table(per_seed, across, why_not_seeds([first, str(changed)]))
+    assert "mean of" not in table and "not the seeds of one config" in table
 
 
 def test_bad_seed_lists_are_refused_by_the_cli(capsys):

@@ -221,8 +221,9 @@ def summarise_seeds(episodes: list[dict], checkpoints: Sequence[str]) -> dict:
             "versus_first": compare_to_first(episodes, checkpoints)}
 
 
-def format_seeds_table(per_seed: dict, across: dict) -> str:
-    """Learned team per seed and across seeds, as a Markdown table."""
+def format_seeds_table(per_seed: dict, across: dict, not_seeds: Optional[str] = None) -> str:
+    """Learned team per checkpoint and, when they are the seeds of one config (``not_seeds`` is
+    None), their mean across seeds, as a Markdown table; otherwise a line saying why not."""
     ratio = "defused_vs_hmars" if "defused_vs_hmars" in across else None
     lines = ["| run | confirmed | defused | defused / teacher |", "|---|---|---|---|"]
     fmt = lambda v, key="mean": f"{v[key]:.2f} [{v['ci95'][0]:.2f}, {v['ci95'][1]:.2f}]"  # noqa: E731
@@ -230,8 +231,11 @@ def format_seeds_table(per_seed: dict, across: dict) -> str:
         r = s["learned"]
         lines.append(f"| {c} | {fmt(r['confirmed'])} | {fmt(r['defused'])} | "
                      f"{fmt(r[ratio], 'ratio') if ratio else '-'} |")
-    lines.append(f"| **mean of {across['seeds']} runs (seeds)** | {fmt(across['confirmed'])} | {fmt(across['defused'])} | "
-                 f"{fmt(across[ratio], 'ratio') if ratio else '-'} |")
+    if not_seeds:
+        lines.append(f"\nno mean across the checkpoints: they are not the seeds of one config ({not_seeds})")
+    else:
+        lines.append(f"| **mean of {across['seeds']} runs (seeds)** | {fmt(across['confirmed'])} | "
+                     f"{fmt(across['defused'])} | {fmt(across[ratio], 'ratio') if ratio else '-'} |")
     return "\n".join(lines)
 
 

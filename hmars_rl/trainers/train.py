@@ -100,6 +100,44 @@ def env_of_checkpoint(path: str | Path) -> EnvConfig:
     return from_dict(EnvConfig, load_checkpoint(path)["config"]["env"])
 
 
+_PER_SEED = ("seed", "name", "runs_dir")  # the fields seed_run changes
+
+
+def why_not_seeds(paths: list[str | Path]) -> Optional[str]:
+    """Why the checkpoints are not the seeds of one run config, or None when they are: the same
+    config but for :func:`seed_run`'s fields, distinct ``train.seed`` and the same phase and
+    iteration. Only then is a mean across them, with its interval over seeds, meaningful."""
+    loaded = [load_checkpoint(p) for p in paths]
+
+    def shared(payload: dict) -> dict:
+        cfg = copy.deepcopy(payload["config"])
+        for k in _PER_SEED:
+            cfg["train"].pop(k, None)
+        return cfg
+
+    def stage(payload: dict) -> tuple:
+        return payload["counters"]["phase"], payload["counters"]["iteration"]
+
+    first = loaded[0]
+    for path, payload in zip(paths[1:], loaded[1:]):
+        if shared(payload) != shared(first):
+            differ = sorted(_differences(shared(first), shared(payload)))
+            return f"{path} differs from {paths[0]} in {', '.join(differ[:4])}"
+        if stage(payload) != stage(first):
+            return f"{path} is at {stage(payload)}, {paths[0]} at {stage(first)} (phase, iteration)"
+    seeds = [payload["config"]["train"]["seed"] for payload in loaded]
+    if len(set(seeds)) != len(seeds):
+        return f"train.seed repeats among the checkpoints: {seeds}"
+    return None
+
+
+def _differences(a: Any, b: Any, prefix: str = "") -> list[str]:
+    """Dotted paths where two nested dicts differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return [d for k in set(a) | set(b) for d in _differences(a.get(k), b.get(k), f"{prefix}{k}.")]
+    return [] if a == b else [prefix.rstrip(".") or "the config"]
+
+
 class Logger:
     """TensorBoard scalars (and the last value of each, for the progress bar and tests)."""
 
