@@ -402,3 +402,38 @@ def test_goal_progress_channel_points_down_the_distance_field(small_world):
                     else:
                         want = np.clip((here - d[grid.cell_index[rr, cc]]) / r, -1, 1)
                         assert got == pytest.approx(want, abs=1e-6)
+
+
+@pytest.mark.parametrize("kh, kw", [(1, 1), (2, 2), (2, 3), (4, 4), (8, 8)])
+def test_block_mean_is_avg_pool2d(kh, kw):
+    from hmars_rl.envs.core import block_mean
+
+    gen = torch.Generator().manual_seed(kh * 10 + kw)
+    images = torch.rand(3, 4, 8 * kh, 6 * kw, generator=gen)
+    expected = torch.nn.functional.avg_pool2d(images, (kh, kw))
+    got = block_mean(images, kh, kw)
+    assert got.shape == expected.shape == (3, 4, 8, 6)
+    if (kh, kw) in ((1, 1), (2, 2)):
+        assert torch.equal(got, expected)  # the observations' 64 -> 32 pooling: the same bits as before
+    else:
+        torch.testing.assert_close(got, expected, rtol=0, atol=1e-6)
+    one = images[0, 0]  # any leading shape, none included
+    torch.testing.assert_close(block_mean(one, kh, kw), expected[0, 0], rtol=0, atol=1e-6)
+
+
+def test_mates_goals_from_the_region_images_equal_pooling_each_goal_indicator():
+    from hmars_rl.envs.factory import make_worlds
+
+    cfg = EnvConfig()
+    core = make_core(cfg, 6, worlds=make_worlds(cfg, 3))
+    core.reset(seed=5)
+    gen = torch.Generator().manual_seed(0)
+    core.goal_region = torch.randint(-1, core.max_regions, (core.B, core.A), generator=gen)
+    region = core.region[:, : core.HW]
+    goal = core.goal_region
+    heading = ((region[:, None, :] == goal[:, :, None]) & (goal[:, :, None] >= 0)).float()
+    g = cfg.observation.global_size
+    pooled = torch.nn.functional.avg_pool2d(heading.view(core.B, core.A, core.H, core.W), (core.H // g, core.W // g))
+    expected = torch.einsum("ij,bjgh->bigh", core.mates, pooled)
+    assert len(set(core.world_of_env.tolist())) > 1  # the table is indexed by each env's own map
+    assert expected.sum() > 0 and torch.equal(core.mates_goals(), expected)

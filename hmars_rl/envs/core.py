@@ -41,6 +41,29 @@ class StepResult:
     entropy_drop: torch.Tensor  # (B,) nats of belief entropy removed this step
 
 
+#: Above this many cells per block, avg_pool2d's own loop is the faster one.
+_SLICED_BLOCK_CELLS = 16
+
+
+def block_mean(images: torch.Tensor, kh: int, kw: int) -> torch.Tensor:
+    """(..., H, W) -> (..., H / kh, W / kw): the mean of each kh x kw block, as ``F.avg_pool2d``.
+
+    Small blocks are summed as kh * kw strided slices in row-major order, then divided once: on
+    CPU this is 3-4 times faster than avg_pool2d on the observations' (32, C, 64, 64) images,
+    and for 2 x 2 blocks it gives avg_pool2d's numbers bit for bit (tests/test_env.py)."""
+    *lead, h, w = images.shape
+    if kh * kw > _SLICED_BLOCK_CELLS:
+        flat = images.reshape(-1, 1, h, w)
+        return F.avg_pool2d(flat, (kh, kw)).view(*lead, h // kh, w // kw)
+    blocks = images.reshape(*lead, h // kh, kh, w // kw, kw)
+    total = blocks[..., 0, :, 0]
+    for i in range(kh):
+        for j in range(kw):
+            if i or j:
+                total = total + blocks[..., i, :, j]
+    return total / (kh * kw)
+
+
 def _rows(table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     """``table[index]`` along the first dimension (index_select is much faster than indexing)."""
     return torch.index_select(table, 0, index.reshape(-1)).reshape(index.shape + table.shape[1:])
@@ -186,6 +209,7 @@ class SearchCore:
                    if c.confirm_radius > 0 and self.group_count[g] > 0}
         self.confirming = _Readings(self, confirm, with_sight=True) if confirm else None
         self._goal_dist: Optional[torch.Tensor] = None
+        self._region_images: Optional[torch.Tensor] = None
 
     def goal_distance_table(self) -> torch.Tensor:
         """(n_worlds * max_regions + 1, HW + 1) path distance of every cell to each finest region.
@@ -478,7 +502,7 @@ class SearchCore:
         """(B, C, H, W) -> (B, C, G, G) block averages (adaptive pooling where G does not divide)."""
         g = self.config.observation.global_size
         if self.H % g == 0 and self.W % g == 0:  # the same numbers, several times faster
-            return F.avg_pool2d(images, (self.H // g, self.W // g))
+            return block_mean(images, self.H // g, self.W // g)
         return F.adaptive_avg_pool2d(images, (g, g))
 
     def _agent_maps(self, which: torch.Tensor) -> torch.Tensor:
@@ -518,12 +542,37 @@ class SearchCore:
         The teacher plans the agents of a group in turn and claims each one's region from the next,
         so a region choice depends on the mates' goals; the region policy sees them here.
         """
-        B, A = self.B, self.A
-        region = self.region[:, : self.HW]
+        B, A, g = self.B, self.A, self.config.observation.global_size
         goal = self.goal_region
-        heading = ((region[:, None, :] == goal[:, :, None]) & (goal[:, :, None] >= 0)).float()  # (B, A, HW)
-        pooled = self._pool(heading.view(B, A, self.H, self.W))
+        if self.H % g == 0 and self.W % g == 0:
+            slot = torch.where(goal >= 0, goal, torch.full_like(goal, self.max_regions))
+            pooled = self.region_images()[self.world_of_env[:, None], slot]  # (B, A, G, G)
+        else:
+            region = self.region[:, : self.HW]
+            heading = ((region[:, None, :] == goal[:, :, None]) & (goal[:, :, None] >= 0)).float()  # (B, A, HW)
+            pooled = self._pool(heading.view(B, A, self.H, self.W))
         return torch.einsum("ij,bjgh->bigh", self.mates, pooled)
+
+    def region_images(self) -> torch.Tensor:
+        """(n_worlds, max_regions + 1, G, G): each finest region's cells pooled as :meth:`_pool`
+        pools a 0/1 image of them (the last slot, no region, is zero), for G dividing the map.
+
+        Built on first use by counting each region's cells per block: the counts are exact, so
+        one division gives the pooled indicator's numbers bit for bit, at a fraction of the
+        cost of pooling a (B, A, H, W) indicator at every step."""
+        if self._region_images is None:
+            g = self.config.observation.global_size
+            kh, kw = self.H // g, self.W // g
+            rows = torch.arange(self.HW, device=self.device) // self.W
+            cols = torch.arange(self.HW, device=self.device) % self.W
+            block = (rows // kh) * g + cols // kw
+            counts = torch.zeros(len(self.worlds), (self.max_regions + 1) * g * g, device=self.device)
+            slots = self._region_slots(self.world_region[:, : self.HW])  # obstacles to the last slot
+            counts.scatter_add_(1, slots * g * g + block[None], torch.ones_like(slots, dtype=torch.float32))
+            counts = counts.view(len(self.worlds), self.max_regions + 1, g, g)
+            counts[:, self.max_regions] = 0.0  # no goal: no cells (obstacles were counted there)
+            self._region_images = counts / (kh * kw)
+        return self._region_images
 
     def observe(self) -> dict[str, torch.Tensor]:
         """The PMF-image observations of every agent and the critics' global state.

@@ -1,0 +1,59 @@
+"""The rollout alone: seconds per ``collect()`` of the default config's team (32 envs x 64 steps,
+direct collection, no update in between), median of ``--repeats`` after one warm-up. For an
+A/B of two commits on a noisy machine, alternate them::
+
+    git worktree add /tmp/before 925c337
+    for i in 1 2 3; do
+      PYTHONPATH=/tmp/before .venv/bin/python benchmarks/bench_rollout.py
+      .venv/bin/python benchmarks/bench_rollout.py
+    done
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import torch
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--config", default=None)
+    ap.add_argument("--repeats", type=int, default=10)
+    args = ap.parse_args()
+
+    import hmars_rl
+    from hmars_rl.envs.core import SearchCore
+    from hmars_rl.envs.factory import make_worlds
+    from hmars_rl.experiment import load_config
+    from hmars_rl.policies.team import TeamSpec
+    from hmars_rl.trainers.collectors import Collectors
+    from hmars_rl.trainers.config import CollectorConfig
+    from hmars_rl.trainers.train import build_policy
+
+    exp = load_config(args.config)
+    torch.set_num_threads(exp.train.threads)
+    torch.set_flush_denormal(True)
+    ppo = exp.train.ppo
+    worlds = make_worlds(exp.env, exp.train.train_maps)
+    core = SearchCore(exp.env, worlds, ppo.envs)
+    policy = build_policy(TeamSpec.of(core), exp.train.policy, 0)
+    col = Collectors(CollectorConfig(), exp.env, exp.train.train_maps, policy, core, ppo.rollout_steps, 0)
+    try:
+        col.collect()  # warm-up: lazy tables
+        times = []
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            col.collect()
+            times.append(time.perf_counter() - t0)
+    finally:
+        col.close()
+    print(json.dumps({"package": hmars_rl.__file__, "rollout_s_median": statistics.median(times),
+                      "env_steps": ppo.envs * ppo.rollout_steps, "repeats": args.repeats}))
+
+
+if __name__ == "__main__":
+    main()
