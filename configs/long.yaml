@@ -1,5 +1,5 @@
 # The long run of the benchmarks (docs/BENCHMARKS.md): the default task and team, more teacher
-# data, four DAgger rounds and ten times the MAPPO iterations. Fields not named here keep the
+# data, six DAgger rounds and ten times the MAPPO iterations (one epoch per update, the default). Fields not named here keep the
 # embedded default (configs/default.yaml is not read; the dataclass defaults are the same).
 train:
   name: long
@@ -10,5 +10,4 @@ train:
     dagger_rounds: 6
   ppo:
     iterations: 200
-    epochs: 3               # the long run's figures (docs/BENCHMARKS.md) were measured with three
     kl_decay_iterations: 100

@@ -26,6 +26,20 @@ def test_default_yaml_loads_and_round_trips(tmp_path):
     assert from_dict(ExperimentConfig, yaml.safe_load(dump_yaml(cfg))) == cfg
 
 
+@pytest.mark.parametrize("path", ["configs/long.yaml", "benchmarks/configs/region_hidden32.yaml",
+                                  "benchmarks/configs/validation.yaml"])
+def test_benchmark_configs_differ_from_the_default_only_where_they_say(path):
+    root = Path(__file__).resolve().parent.parent
+    cfg, default = to_dict(load_config(root / path)), to_dict(load_config())
+    changed = {f"{s}.{k}" for s in ("env", "train") for k, v in cfg[s].items() if v != default[s][k]}
+    expected = {"configs/long.yaml": {"train.name", "train.train_maps", "train.checkpoint_every", "train.teacher",
+                                      "train.ppo"},
+                "benchmarks/configs/region_hidden32.yaml": {"train.name", "train.policy", "train.eval"},
+                "benchmarks/configs/validation.yaml": {"train.eval"}}[path]
+    assert changed == expected
+    assert load_config(root / path).train.ppo.epochs == 1  # the default's schedule, no pin
+
+
 def test_every_field_has_a_docstring():
     import dataclasses
 
