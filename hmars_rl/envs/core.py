@@ -498,11 +498,17 @@ class SearchCore:
         """A (B, HW + 1) table as (B, H, W) images (a view, no copy)."""
         return table[:, : self.HW].view(self.B, self.H, self.W)
 
+    def _pool_blocks(self) -> Optional[tuple[int, int]]:
+        """The (rows, cols) of the blocks the map pools into, or None where G does not divide it."""
+        g = self.config.observation.global_size
+        return (self.H // g, self.W // g) if self.H % g == 0 and self.W % g == 0 else None
+
     def _pool(self, images: torch.Tensor) -> torch.Tensor:
         """(B, C, H, W) -> (B, C, G, G) block averages (adaptive pooling where G does not divide)."""
+        blocks = self._pool_blocks()
+        if blocks:  # the same numbers, several times faster
+            return block_mean(images, *blocks)
         g = self.config.observation.global_size
-        if self.H % g == 0 and self.W % g == 0:  # the same numbers, several times faster
-            return block_mean(images, self.H // g, self.W // g)
         return F.adaptive_avg_pool2d(images, (g, g))
 
     def _agent_maps(self, which: torch.Tensor) -> torch.Tensor:
@@ -542,9 +548,9 @@ class SearchCore:
         The teacher plans the agents of a group in turn and claims each one's region from the next,
         so a region choice depends on the mates' goals; the region policy sees them here.
         """
-        B, A, g = self.B, self.A, self.config.observation.global_size
+        B, A = self.B, self.A
         goal = self.goal_region
-        if self.H % g == 0 and self.W % g == 0:
+        if self._pool_blocks():
             slot = torch.where(goal >= 0, goal, torch.full_like(goal, self.max_regions))
             pooled = self.region_images()[self.world_of_env[:, None], slot]  # (B, A, G, G)
         else:
@@ -562,7 +568,7 @@ class SearchCore:
         cost of pooling a (B, A, H, W) indicator at every step."""
         if self._region_images is None:
             g = self.config.observation.global_size
-            kh, kw = self.H // g, self.W // g
+            kh, kw = self._pool_blocks()
             rows = torch.arange(self.HW, device=self.device) // self.W
             cols = torch.arange(self.HW, device=self.device) % self.W
             block = (rows // kh) * g + cols // kw
