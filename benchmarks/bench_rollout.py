@@ -7,6 +7,9 @@ A/B of two commits on a noisy machine, alternate them::
       PYTHONPATH=/tmp/before .venv/bin/python benchmarks/bench_rollout.py
       .venv/bin/python benchmarks/bench_rollout.py
     done
+
+``--profile N`` instead runs three rollouts under cProfile and prints the N functions with the
+most time of their own (what located the pooling cost of 2026-12-17).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--config", default=None)
     ap.add_argument("--repeats", type=int, default=10)
+    ap.add_argument("--profile", type=int, default=0, metavar="N", help="print cProfile's top N functions instead")
     args = ap.parse_args()
 
     import hmars_rl
@@ -44,6 +48,15 @@ def main() -> None:
     col = Collectors(CollectorConfig(), exp.env, exp.train.train_maps, policy, core, ppo.rollout_steps, 0)
     try:
         col.collect()  # warm-up: lazy tables
+        if args.profile:
+            import cProfile
+            import pstats
+
+            with cProfile.Profile() as prof:
+                for _ in range(3):
+                    col.collect()
+            pstats.Stats(prof).sort_stats("tottime").print_stats(args.profile)
+            return
         times = []
         for _ in range(args.repeats):
             t0 = time.perf_counter()
