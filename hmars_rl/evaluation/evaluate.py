@@ -44,12 +44,24 @@ def _episode(args: tuple) -> dict:
     import torch
 
     torch.set_num_threads(1)
-    import hmars_rl.planning.registry  # noqa: F401
-    from hmars_rl.envs.core import SearchCore
     from hmars_rl.evaluation.episode import run_episode
-    from hmars_rl.planning import make_planner
 
     env_config, map_name, offset, planner_name, seed, steps, checkpoint, temperature = args
+    core, planner = episode_setup(*args)
+    t0 = time.perf_counter()
+    log = run_episode(core, planner, seed=seed, max_steps=steps)
+    return {"map": map_name or f"procedural+{offset}", "planner": planner_name, "seed": seed,
+            "seconds": time.perf_counter() - t0, **log.summary()}
+
+
+def episode_setup(env_config: EnvConfig, map_name: Optional[str], offset: int, planner_name: str, seed: int,
+                  steps: int, checkpoint: Optional[str], temperature: float):
+    """The batch-1 core and the attached planner of one evaluation episode (the arguments of
+    :func:`_episode`), for :func:`run_episode`; the world is cached per process."""
+    import hmars_rl.planning.registry  # noqa: F401
+    from hmars_rl.envs.core import SearchCore
+    from hmars_rl.planning import make_planner
+
     key = (map_name, offset, env_config.map.seed)
     world = _CACHE.get(key) or _CACHE.setdefault(key, _world(env_config, map_name, offset))
     cfg = dataclasses.replace(env_config, max_steps=steps, seed=seed)
@@ -59,10 +71,7 @@ def _episode(args: tuple) -> dict:
     planner = make_planner(planner_name, cfg, **params)
     if hasattr(planner, "attach"):
         planner.attach(core, 0)
-    t0 = time.perf_counter()
-    log = run_episode(core, planner, seed=seed, max_steps=steps)
-    return {"map": map_name or f"procedural+{offset}", "planner": planner_name, "seed": seed,
-            "seconds": time.perf_counter() - t0, **log.summary()}
+    return core, planner
 
 
 def paired_ratio(num: Sequence[float], den: Sequence[float], *, groups: Optional[Sequence] = None,

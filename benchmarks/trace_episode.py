@@ -1,0 +1,68 @@
+"""Trace one evaluation episode of ``hmars eval``: the humans' cells, goal regions and actions,
+the confirmed open mines and the defusal progress, every ``--every`` steps, and at the end the
+steps where a human held the defuse action without any mine advancing (a dyadic defusal needs
+both humans at the mine: a lone defuser only waits). What found the split-defusal deadlock of
+2026-12-17 (docs/BENCHMARKS.md)::
+
+    python benchmarks/trace_episode.py checkpoints/default.pt --map-offset 0 --seed 50
+
+The episode is the one ``hmars eval`` plays for held-out map ``procedural+OFFSET`` and episode
+seed ``SEED`` (``--heldout-seed`` as ``train.eval.heldout_seed``; the default config's test maps).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+
+import numpy as np
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("checkpoint", help="a team checkpoint, or 'hmars' for the tabular teacher")
+    ap.add_argument("--map-offset", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="episode seed")
+    ap.add_argument("--heldout-seed", type=int, default=100000)
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--every", type=int, default=10, help="print every N-th step (0: the summary only)")
+    ap.add_argument("--config", default=None)
+    args = ap.parse_args()
+
+    import torch
+
+    torch.set_num_threads(1)
+    from hmars_rl.evaluation.episode import run_episode
+    from hmars_rl.evaluation.evaluate import episode_setup
+    from hmars_rl.experiment import load_config
+
+    exp = load_config(args.config)
+    env = dataclasses.replace(exp.env, map=dataclasses.replace(exp.env.map, seed=args.heldout_seed))
+    learned = args.checkpoint != "hmars"
+    core, planner = episode_setup(env, None, args.map_offset, "learned" if learned else "hmars", args.seed,
+                                  args.steps, args.checkpoint if learned else None, 1.0)
+    humans = [a for a, g in enumerate(core.agent_group) if g == "humans"]
+    rows = []
+
+    def on_step(view, decisions):
+        rows.append({"t": int(view.t[0]), "humans": core.pos[0, humans].tolist(),
+                     "goals": [decisions[view.agent_names[a]].target_region for a in humans],
+                     "actions": [decisions[view.agent_names[a]].action for a in humans],
+                     "open_mines": [divmod(int(c), core.W) for c, ok in
+                                    zip(core.mine_cell[0].tolist(), (core.mine_confirmed[0] & ~core.mine_defused[0]).tolist()) if ok],
+                     "progress": int(core.mine_progress[0].sum()), "defused": int(core.mine_defused[0].sum())})
+
+    log = run_episode(core, planner, seed=args.seed, max_steps=args.steps, on_step=on_step)
+    for row in rows[:: args.every] if args.every else []:
+        print(json.dumps(row))
+    # a step stalls a human when it defused and no mine advanced or was defused by the next step
+    advanced = [(a["progress"], a["defused"]) != (b["progress"], b["defused"]) for a, b in zip(rows, rows[1:])]
+    defusing = np.array([[act == core.defuse_action for act in r["actions"]] for r in rows[:-1]])
+    stalled = (defusing & ~np.array(advanced)[:, None]).sum(0).tolist()
+    print(json.dumps({**log.summary(), "checkpoint": args.checkpoint, "map": f"procedural+{args.map_offset}",
+                      "seed": args.seed, "stalled_defuse_steps_per_human": stalled}))
+
+
+if __name__ == "__main__":
+    main()
