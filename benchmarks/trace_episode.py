@@ -1,8 +1,8 @@
 """Trace one evaluation episode of ``hmars eval``: the humans' cells, goal regions and actions,
 the confirmed open mines and the defusal progress, every ``--every`` steps, and at the end the
-steps where a human held the defuse action without any mine advancing (a dyadic defusal needs
-both humans at the mine: a lone defuser only waits). What found the split-defusal deadlock of
-2026-12-17 (docs/BENCHMARKS.md)::
+episode's summary, with ``stalled_defuse_steps``: the human-steps of the defuse action while no
+mine advanced (a dyadic defusal needs both humans at the mine: a lone defuser only waits).
+What found the split-defusal deadlock of 2026-12-17 (docs/BENCHMARKS.md)::
 
     python benchmarks/trace_episode.py checkpoints/default.pt --map-offset 0 --seed 50
 
@@ -15,8 +15,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-
-import numpy as np
 
 
 def main() -> None:
@@ -56,12 +54,8 @@ def main() -> None:
     log = run_episode(core, planner, seed=args.seed, max_steps=args.steps, on_step=on_step)
     for row in rows[:: args.every] if args.every else []:
         print(json.dumps(row))
-    # a step stalls a human when it defused and no mine advanced or was defused by the next step
-    advanced = [(a["progress"], a["defused"]) != (b["progress"], b["defused"]) for a, b in zip(rows, rows[1:])]
-    defusing = np.array([[act == core.defuse_action for act in r["actions"]] for r in rows[:-1]])
-    stalled = (defusing & ~np.array(advanced)[:, None]).sum(0).tolist()
     print(json.dumps({**log.summary(), "checkpoint": args.checkpoint, "map": f"procedural+{args.map_offset}",
-                      "seed": args.seed, "stalled_defuse_steps_per_human": stalled}))
+                      "seed": args.seed}))
 
 
 if __name__ == "__main__":

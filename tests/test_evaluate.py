@@ -223,3 +223,50 @@ def test_mappo_variant_names_where_its_ppo_differs_from_todays_defaults():
     assert bench.ppo_differences("v", {**today, "iterations": 7}) == "v: train.ppo as today's defaults"
     stale = bench.ppo_differences("v", {**today, "epochs": 3})
     assert "epochs=3 (now 1)" in stale and "iterations" not in stale
+
+
+class _HoldDefuse:
+    """Human ``lone`` holds the defuse action from ``start`` on, everyone else stays (a test planner)."""
+
+    def __init__(self, core, lone, start):
+        self.core, self.lone, self.start = core, lone, start
+
+    def plan(self, view):
+        from hmars_rl.planning.base import Decision
+
+        t = int(view.t[0])
+        return {n: Decision(n, view.agent_groups[a], self.core.defuse_action if a == self.lone and t >= self.start else 0,
+                            3, None, None, np.zeros((1, 2), dtype=np.int64), 0.0)
+                for a, n in enumerate(view.agent_names)}
+
+
+@pytest.mark.parametrize("mode, stalled", [("dyadic", 10), ("single", 10 - 3)])
+def test_stalled_defuse_steps_count_a_lone_defuser_of_a_dyadic_mine(small_world, mode, stalled):
+    """A human on a confirmed mine holds defuse for 10 steps while its partner stays far away: all
+    10 stall when the mine needs both, and only the 7 after the 3 steps of a single defusal."""
+    import dataclasses
+
+    import torch
+
+    from hmars_rl.envs import EnvConfig, make_core
+    from hmars_rl.evaluation.episode import run_episode
+
+    cfg = EnvConfig()
+    cfg.defuse = dataclasses.replace(cfg.defuse, mode=mode)
+    cfg.validate()
+    core = make_core(cfg, 1, worlds=[small_world])
+    lone, partner = [a for a, g in enumerate(core.agent_group) if g == "humans"]
+    free = np.argwhere(small_world.grid.free)
+
+    def put_the_lone_human_on_a_confirmed_mine(view, decisions):
+        if int(view.t[0]) == 0:
+            mine = divmod(int(core.mine_cell[0, 0]), core.W)
+            far = max(free.tolist(), key=lambda c: abs(c[0] - mine[0]) + abs(c[1] - mine[1]))
+            core.pos[0, lone] = torch.tensor(mine)
+            core.pos[0, partner] = torch.tensor(far)
+            core.mine_confirmed[0, 0] = True
+
+    log = run_episode(core, _HoldDefuse(core, lone, start=1), seed=0, max_steps=11,
+                      on_step=put_the_lone_human_on_a_confirmed_mine)
+    assert log.summary()["stalled_defuse_steps"] == stalled
+    assert log.defused[-1] == (mode == "single")

@@ -32,6 +32,8 @@ class EpisodeLog:
     defused: list[int] = dataclasses.field(default_factory=list)  # cumulative, per step
     reward: list[float] = dataclasses.field(default_factory=list)
     replan_s: list[float] = dataclasses.field(default_factory=list)
+    #: agent-steps of the defuse action in steps where no mine advanced (:func:`stalled_defusers`)
+    stalled_defuse_steps: int = 0
     terminated: bool = False
     truncated: bool = False
 
@@ -44,6 +46,7 @@ class EpisodeLog:
             "return": float(np.sum(self.reward)),
             "terminated": self.terminated,
             "truncated": self.truncated,
+            "stalled_defuse_steps": self.stalled_defuse_steps,
             "replan_ms_median": float(np.median(rs) * 1000),
             "replan_ms_p95": float(np.percentile(rs, 95) * 1000),
         }
@@ -86,7 +89,9 @@ def run_episode(
                 actions[i] = humans[i].act(view, i, d, core.config)
             elif d is not None:
                 actions[i] = d.action
+        progress = core.mine_progress[0].clone()
         res = core.step(torch.from_numpy(actions)[None])
+        log.stalled_defuse_steps += stalled_defusers(core, actions, progress, int(res.defused[0]))
         confirmed += int(res.confirmed[0])
         defused += int(res.defused[0])
         log.steps += 1
@@ -97,3 +102,12 @@ def run_episode(
             log.terminated, log.truncated = bool(res.terminated[0]), bool(res.truncated[0])
             break
     return log
+
+
+def stalled_defusers(core: SearchCore, actions: np.ndarray, progress_before: torch.Tensor, defused: int) -> int:
+    """The defusers of environment 0 that took the defuse action in a step where no mine's progress
+    rose and none was defused (``progress_before``: its ``mine_progress`` before the step): with
+    dyadic defusing, a human at a mine whose partner is elsewhere only waits."""
+    if defused or bool((core.mine_progress[0] > progress_before).any()):
+        return 0
+    return int(((torch.from_numpy(actions) == core.defuse_action) & core.can_defuse).sum())

@@ -196,6 +196,9 @@ def summarise(episodes: list[dict]) -> dict:
         for metric in ("confirmed", "defused"):
             m, lo, hi = mean_ci([e[metric] for e in eps.values()])
             row[metric] = {"mean": m, "ci95": [lo, hi]}
+        if all("stalled_defuse_steps" in e for e in eps.values()):
+            m, lo, hi = mean_ci([e["stalled_defuse_steps"] for e in eps.values()])
+            row["stalled_defuse_steps"] = {"mean": m, "ci95": [lo, hi]}
         row["latency_ms_median"] = float(np.median([e["replan_ms_median"] for e in eps.values()]))
         row["latency_ms_p95"] = float(np.median([e["replan_ms_p95"] for e in eps.values()]))
         out[p] = row
@@ -262,11 +265,13 @@ def format_comparison(first: str, versus: dict) -> str:
 
 def format_table(summary: dict) -> str:
     """The evaluation as a Markdown table."""
-    lines = ["| planner | episodes | confirmed | defused | decision ms (median / p95) |", "|---|---|---|---|---|"]
+    lines = ["| planner | episodes | confirmed | defused | stalled defuse steps | decision ms (median / p95) |",
+             "|---|---|---|---|---|---|"]
     for p, r in summary.items():
         c, d = r["confirmed"], r["defused"]
+        stalled = f"{r['stalled_defuse_steps']['mean']:.1f}" if "stalled_defuse_steps" in r else "-"
         lines.append(f"| {p} | {r['episodes']} | {c['mean']:.2f} [{c['ci95'][0]:.2f}, {c['ci95'][1]:.2f}] | "
-                     f"{d['mean']:.2f} [{d['ci95'][0]:.2f}, {d['ci95'][1]:.2f}] | "
+                     f"{d['mean']:.2f} [{d['ci95'][0]:.2f}, {d['ci95'][1]:.2f}] | {stalled} | "
                      f"{r['latency_ms_median']:.2f} / {r['latency_ms_p95']:.2f} |")
     learned = summary.get("learned", {})
     for ref in ("hmars", "oracle"):
