@@ -1,6 +1,10 @@
 # The long run of the benchmarks (docs/BENCHMARKS.md): the default task and team, more teacher
 # data, six DAgger rounds and ten times the MAPPO iterations (one epoch per update, the default). Fields not named here keep the
-# embedded default (configs/default.yaml is not read; the dataclass defaults are the same).
+# dataclass defaults (configs/default.yaml is not read), which are the embedded default's except
+# env.defuse.mask_idle, named here as configs/default.yaml sets it.
+env:
+  defuse:
+    mask_idle: true
 train:
   name: long
   train_maps: 64

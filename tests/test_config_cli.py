@@ -19,7 +19,10 @@ from hmars_rl.experiment import DEFAULT_CONFIG, ExperimentConfig, load_config
 
 def test_default_yaml_loads_and_round_trips(tmp_path):
     cfg = load_config()
-    assert cfg == from_dict(ExperimentConfig, {})  # the YAML spells out the dataclass defaults
+    # The YAML spells out the dataclass defaults but one: the learned team's task masks idle
+    # defusing, while the simulator's default keeps the plain mask the tabular planners are tested on.
+    assert cfg.env.defuse.mask_idle and not from_dict(ExperimentConfig, {}).env.defuse.mask_idle
+    assert cfg == from_dict(ExperimentConfig, {"env": {"defuse": {"mask_idle": True}}})
     path = tmp_path / "again.yaml"
     dump_yaml(cfg, path)
     assert load_yaml(ExperimentConfig, path) == cfg

@@ -159,6 +159,35 @@ def test_confirm_then_defuse_terminates(small_world, mode, defusers, expect):
         assert res.reward.item() >= cfg.reward.defuse - cfg.reward.time_penalty - 1.0
 
 
+@pytest.mark.parametrize("mode", ["single", "dyadic"])
+def test_mask_idle_allows_defuse_only_where_a_mine_can_advance(small_world, mode):
+    """With defuse.mask_idle a dyadic mine needs both humans in range for either to defuse (two humans
+    each at a mine of its own: neither may), a single one only its defuser; without it any human in
+    range may (and a lone dyadic defuser then only waits)."""
+    cfg = short_config()
+    cfg.targets = dataclasses.replace(cfg.targets, n_targets=2)
+    allowed = {}
+    for idle in (False, True):
+        cfg.defuse = dataclasses.replace(cfg.defuse, mode=mode, mask_idle=idle)
+        core = make_core(cfg, 1, worlds=[small_world])
+        core.reset(seed=0)
+        place_one_mine_next_to_humans(core, small_world)
+        humans = list(range(*core.group_slices["humans"].indices(core.A)))
+        here = core.pos[0, 0].tolist()
+        far = max(small_world.grid.cells.tolist(), key=lambda rc: abs(rc[0] - here[0]) + abs(rc[1] - here[1]))
+        core.mine_cell[0, 1] = far[0] * core.W + far[1]
+        core.mine_confirmed[0] = True
+        core.mine_defused[0] = False
+        core._mask = None
+        together = core.action_mask()[0, humans, core.defuse_action].tolist()
+        core.pos[0, humans[1]] = torch.tensor(far)  # the second human at the other mine
+        core._mask = None
+        apart = core.action_mask()[0, humans, core.defuse_action].tolist()
+        allowed[idle] = (together, apart)
+    assert allowed[False] == ([True, True], [True, True])
+    assert allowed[True] == ([True, True], [True, True] if mode == "single" else [False, False])
+
+
 def test_overlapping_footprints_use_both_readings(small_world):
     """Two drones on one cell: every shared cell must reflect two readings, not one."""
     cfg = short_config(start="together")
@@ -237,7 +266,7 @@ def test_observation_shapes_and_regional_mass(small_world):
     g, k = core.config.observation.global_size, core.window_size
     assert obs["global"].shape == (2, core.A, 5, g, g)
     assert obs["regional"].shape == (2, core.A, 4, g, g)
-    assert obs["window"].shape == (2, core.A, 6, k, k)
+    assert obs["window"].shape == (2, core.A, 7, k, k)
     assert obs["state"].shape == (2, 7, g, g)
     per_region = core.region_expected_targets()
     assert torch.allclose(per_region.sum(1), core.belief[:, : core.HW].sum(1), atol=1e-3)
@@ -402,6 +431,35 @@ def test_goal_progress_channel_points_down_the_distance_field(small_world):
                     else:
                         want = np.clip((here - d[grid.cell_index[rr, cc]]) / r, -1, 1)
                         assert got == pytest.approx(want, abs=1e-6)
+
+
+def test_mate_progress_channel_points_to_the_nearest_group_mate(small_world):
+    """The window's channel 6 is (e(agent) - e(cell)) / r toward the nearest other agent of the
+    agent's group (straight-line e, ties to the lower index), a loop reference; 0 without a mate."""
+    core = make_core(short_config(start="random"), 3, worlds=[small_world])
+    core.reset(seed=5)
+    assert core.WINDOW_LAYOUT[6] == "mate_progress" and core.WINDOW_CHANNELS == 7
+    win = core.observe_windows()[0][:, :, 6]
+    r = core.config.observation.window_radius
+    groups = core.agent_group
+    for b in range(3):
+        pos = core.pos[b].tolist()
+        for a in range(core.A):
+            mates = [j for j in range(core.A) if j != a and groups[j] == groups[a]]
+            mate = min(mates, key=lambda j: (np.hypot(pos[j][0] - pos[a][0], pos[j][1] - pos[a][1]), j))
+            here = np.hypot(pos[mate][0] - pos[a][0], pos[mate][1] - pos[a][1])
+            for dr in range(-r, r + 1):
+                for dc in range(-r, r + 1):
+                    there = np.hypot(pos[mate][0] - pos[a][0] - dr, pos[mate][1] - pos[a][1] - dc)
+                    want = np.clip((here - there) / r, -1, 1)
+                    assert float(win[b, a, dr + r, dc + r]) == pytest.approx(want, abs=1e-5)
+    alone = dataclasses.replace(short_config(), drones=dataclasses.replace(EnvConfig().drones, count=1))
+    solo = make_core(alone, 1, worlds=[small_world])
+    solo.reset(seed=0)
+    drone = solo.agent_group.index("drones")
+    assert float(solo.observe_windows()[0][0, drone, 6].abs().max()) == 0.0  # no mate: blank
+    human = solo.agent_group.index("humans")  # the two humans start on one cell: every other cell is farther
+    assert float(solo.observe_windows()[0][0, human, 6].max()) == 0.0 > float(solo.observe_windows()[0][0, human, 6].min())
 
 
 @pytest.mark.parametrize("kh, kw", [(1, 1), (2, 2), (2, 3), (4, 4), (8, 8)])

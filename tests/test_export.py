@@ -245,12 +245,29 @@ def test_reference_client_plays_like_the_torch_controller(exported):
         np.testing.assert_array_equal(team.goal, ctl.options.goal[0].numpy())
         np.testing.assert_array_equal(actions, act.action[0].numpy())
         for a in range(core.A):
-            np.testing.assert_allclose(ref["window"](sim, team.arrays, a, team.goal[a], r), act.window[0, a].numpy(),
-                                       atol=1e-6)
+            np.testing.assert_allclose(ref["window"](sim, team.arrays, a, team.goal[a], r, env.drones.count),
+                                       act.window[0, a].numpy(), atol=1e-6)
         core.step(act.action)
     assert timeouts > 0  # the options were renewed on timeout at least once
     sampled = team.act(sim_state(core), np.random.default_rng(0))
     assert np.all(sim_state(core)["action_mask"][np.arange(core.A), sampled])
+
+
+def test_reference_clients_shared_draws_are_the_controllers(exported):
+    """The doc's ``choose(..., shared=True)`` draws every row from one number as ``sample`` does."""
+    from hmars_rl.policies.region import masked_logits
+    from hmars_rl.policies.team import sample
+
+    ref = reference_client()
+    assert ref["Team"](exported.folder, exported.world.grid.name).manifest["options"]["region_draws"] == "shared_by_humans"
+    gen = torch.Generator().manual_seed(0)
+    for trial in range(50):
+        logits = masked_logits(torch.randn(2, 9, generator=gen), torch.rand(2, 9, generator=gen) > 0.3)
+        logits[:, 0] = 0.5  # one allowed choice at least
+        u = float(np.random.default_rng(trial).random())
+        want, _ = sample(logits, None, 1.0, torch.full((2,), u))
+        got = ref["choose"](logits.numpy().astype(np.float64), np.random.default_rng(trial), shared=True)
+        assert got.tolist() == want.tolist()
 
 
 def test_export_checkpoint_writes_the_folder(tmp_path, one_thread):

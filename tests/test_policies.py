@@ -105,6 +105,46 @@ def test_sampling_temperature_sharpens_towards_the_argmax_and_keeps_masks():
     assert bool((a == 0).all()) and torch.allclose(lp, torch.log_softmax(logits[0], -1)[0].expand(4000))
 
 
+def test_shared_draws_keep_each_rows_distribution_and_masks_and_pair_agreeing_rows():
+    """Inverse-CDF draws from given numbers: each row's frequencies are its own softmax (masked
+    choices never drawn, also between allowed ones), equal to a loop reference, and two rows
+    with one number per pair choose alike where their distributions agree, unlike independent draws."""
+    from hmars_rl.policies.region import masked_logits
+    from hmars_rl.policies.team import sample
+
+    n = 4000
+    base = masked_logits(torch.tensor([[2.0, -1.0, 1.0, 0.5, 3.0]]), torch.tensor([[1.0, 0.0, 1.0, 1.0, 0.0]]))
+    near = base + torch.tensor([[0.0, 0.0, 0.1, 0.0, 0.0]])  # a teammate's similar policy
+    u = torch.rand(n, generator=torch.Generator().manual_seed(0))
+    a, lp = sample(base.repeat(n, 1), None, 1.0, u)
+    b, _ = sample(near.repeat(n, 1), None, 1.0, u)
+    p = torch.softmax(base[0], -1)
+    cdf = torch.cumsum(p, 0).tolist()
+    loop = [next(k for k in range(5) if x < cdf[k] and p[k] > 0) for x in u.tolist()]
+    assert a.tolist() == loop
+    assert not bool(((a == 1) | (a == 4)).any())
+    assert torch.allclose(torch.bincount(a, minlength=5).double() / n, p.double(), atol=0.03)
+    assert torch.allclose(lp, torch.log(p)[a])
+    independent, _ = sample(near.repeat(n, 1), torch.Generator().manual_seed(1), 1.0)
+    assert float((a == b).double().mean()) > 0.95 > 0.6 > float((a == independent).double().mean())
+
+
+def test_controller_shares_the_humans_region_draws_only_when_configured(small_world):
+    """With ``region_draws: shared_by_humans`` two humans of one policy deciding together on one cell
+    choose one region; drawn independently they often differ."""
+    same = {}
+    for draws in ("independent", "shared_by_humans"):
+        core = make_core(small_world, batch=64)
+        core.reset(seed=0)  # start "together": both humans on one cell, no goals yet
+        policy = build_policy(TeamSpec.of(core), PolicyConfig(region_draws=draws), seed=0)
+        ctl = TeamController(policy, core, seed=3)
+        ctl.act()
+        humans = TeamSpec.of(core).agents("humans")
+        goals = ctl.options.goal[:, humans]
+        same[draws] = float((goals[:, 0] == goals[:, 1]).double().mean())
+    assert same["shared_by_humans"] == 1.0 > same["independent"]
+
+
 def test_decentralised_actor_ignores_other_agents_the_critic_does_not(team):
     core, policy = team
     cell = _CellActorNet(policy.groups["humans"].cell)

@@ -69,6 +69,10 @@ def test_checkpoint_from_before_cell_channels_loads_with_the_old_width(straight,
     path = save_checkpoint(tmp_path / "old.pt", {k: v for k, v in payload.items() if k != "versions"})
     loaded = load_policy(path)
     assert loaded.cfg.cell_channels == 8 and dataclasses.asdict(loaded.cfg) != dataclasses.asdict(PolicyConfig())
+    assert sizes.get("region_draws") == "shared_by_humans"  # written by this version
+    del sizes["region_draws"]  # a checkpoint from before shared draws: its team drew independently
+    assert load_policy(save_checkpoint(tmp_path / "older.pt", {k: v for k, v in payload.items() if k != "versions"}
+                                       )).cfg.region_draws == "independent"
     for k, v in old.state_dict().items():
         assert torch.equal(v, loaded.state_dict()[k]), k
 
@@ -92,6 +96,21 @@ def test_checkpoint_observing_other_image_channels_is_refused_naming_both_layout
     old = save_checkpoint(tmp_path / "old_imitation.pt", {k: v for k, v in imitation.items() if k != "versions"})
     with pytest.raises(CheckpointError, match="region_entropy"):
         start_from_imitation(old, tmp_path / "d", to_dict(tiny(tmp_path, name="d")))
+
+
+def test_checkpoint_of_the_six_channel_window_is_refused_naming_both_layouts(straight, tmp_path):
+    """A team saved before the window's mate_progress channel (no ``window_layout``, 6 channels):
+    one error naming both layouts, not a state-dict size mismatch."""
+    from hmars_rl.envs.core import SearchCore
+    from hmars_rl.trainers.train import FIRST_WINDOW_LAYOUT
+
+    payload = load_checkpoint(straight["checkpoint"])
+    del payload["spec"]["window_layout"]
+    payload["spec"]["window_channels"] = len(FIRST_WINDOW_LAYOUT)
+    path = save_checkpoint(tmp_path / "six.pt", {k: v for k, v in payload.items() if k != "versions"})
+    with pytest.raises(CheckpointError, match="window channels") as err:
+        load_policy(path)
+    assert str(list(FIRST_WINDOW_LAYOUT)) in str(err.value) and str(list(SearchCore.WINDOW_LAYOUT)) in str(err.value)
 
 
 def test_mappo_starts_from_an_imitation_checkpoint_in_a_new_run(straight, tmp_path):

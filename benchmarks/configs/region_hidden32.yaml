@@ -45,6 +45,7 @@ env:
     mode: dyadic            # paper 4.3: both humans within the radius, both defusing
     radius: 1.5
     steps: 3
+    mask_idle: true         # defuse only where it advances a mine: a lone human waits by staying
   reward:
     confirm: 1.0
     defuse: 5.0

@@ -106,6 +106,8 @@ class DefuseConfig:
     mode: Literal["single", "dyadic"] = fld("dyadic", "single: one human; dyadic: two humans together (paper 4.3)")
     radius: float = fld(1.5, "a defusing human must be within this many cells of the mine")
     steps: int = fld(3, "consecutive steps of defusing needed")
+    mask_idle: bool = fld(False, "make defuse legal only where it advances a mine: with enough defusers (two when "
+                                 "dyadic) in range of one open mine; a lone human at a mine then waits by staying")
 
     def validate(self) -> None:
         check(self.radius >= 0, f"radius: must be >= 0, got {self.radius}")

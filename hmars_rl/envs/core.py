@@ -130,8 +130,11 @@ class SearchCore:
     #: saved with checkpoints, so that a team trained on another layout is refused.
     IMAGE_LAYOUT = ("belief", "obstacles", "drones", "humans", "self",
                     "region_expected_mines", "region_information", "mates_goals", "self")
+    #: The channels of the cell policy's window (see :meth:`observe`); saved with checkpoints too.
+    WINDOW_LAYOUT = ("belief", "blocked", "searched", "teammates", "goal_region", "goal_progress",
+                     "mate_progress")
     #: Channels of each observation (see :meth:`observe`); the faces' specs read these.
-    GLOBAL_CHANNELS, REGIONAL_CHANNELS, WINDOW_CHANNELS, STATE_CHANNELS = 5, 4, 6, 7
+    GLOBAL_CHANNELS, REGIONAL_CHANNELS, WINDOW_CHANNELS, STATE_CHANNELS = 5, 4, len(WINDOW_LAYOUT), 7
 
     def __init__(self, config: EnvConfig, worlds: Sequence[World], batch_size: int = 1,
                  device: str | torch.device = "cpu"):
@@ -375,7 +378,10 @@ class SearchCore:
         """(B, A, n_actions) bool: legal moves (first sub-step), stay, and defuse where possible."""
         if self._mask is None:
             moves = _rows(self.world_moves.view(-1, self.n_moves), self._move_table_rows())
-            self._mask = torch.cat([moves, self._defusable().any(-1, keepdim=True)], -1)
+            defusable = self._defusable()
+            if self.config.defuse.mask_idle:  # only mines with a full team in range can advance
+                defusable = defusable & (defusable.sum(1, keepdim=True) >= self.config.defuse.team_size)
+            self._mask = torch.cat([moves, defusable.any(-1, keepdim=True)], -1)
         return self._mask
 
     def _mine_dist2(self) -> torch.Tensor:
@@ -587,8 +593,9 @@ class SearchCore:
         - ``regional`` (B, A, 4, G, G): expected mines of each cell's region, the drones' expected
           information of each cell's region (:meth:`region_information`), the goals of the agent's
           group mates (:meth:`mates_goals`), self
-        - ``window`` (B, A, 6, K, K): belief, obstacles/off-map, searched, teammates, goal region,
-          progress toward the goal region (:meth:`_goal_progress`)
+        - ``window`` (B, A, 7, K, K): belief, obstacles/off-map, searched, teammates, goal region,
+          progress toward the goal region (:meth:`_goal_progress`), progress toward the nearest
+          group mate (:meth:`_mate_progress`)
         - ``action_mask`` (B, A, n_actions) bool
         - ``state`` (B, 7, G, G): belief, obstacles, drones, humans, confirmed open mines,
           searched, time left
@@ -624,7 +631,7 @@ class SearchCore:
         return _stack_channels(shared, selves), _stack_channels(regional, own)
 
     def observe_windows(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """``window`` (B, A, 6, K, K) and ``action_mask`` (B, A, n_actions): the cell policy's input."""
+        """``window`` (B, A, 7, K, K) and ``action_mask`` (B, A, n_actions): the cell policy's input."""
         return self._windows(), self.action_mask()
 
     def state(self, pooled: Optional[torch.Tensor] = None) -> torch.Tensor:
@@ -656,6 +663,7 @@ class SearchCore:
             self._lookup(occupancy, flat) - own.float(),
             goal.float(),
             self._goal_progress(flat),
+            self._mate_progress(cells),
         ]
         return torch.stack(chans, 2).view(B, A, len(chans), k, k)
 
@@ -677,6 +685,26 @@ class SearchCore:
         progress = ((ref[..., None] - dist) / r).clamp(-1.0, 1.0)
         progress = torch.where(torch.isfinite(dist), progress, torch.full_like(progress, -1.0))
         return torch.where(has_goal[..., None], progress, torch.zeros_like(progress))
+
+    def _mate_progress(self, cells: torch.Tensor) -> torch.Tensor:
+        """(B, A, K*K) how much nearer the agent's nearest group mate each window cell is than the
+        agent, in window radii (straight-line distances), clipped to [-1, 1]; 0 without a mate.
+
+        A mate more than the window radius away is invisible in the teammates channel; with
+        dyadic defusing two humans then each held the defuse action at a mine of its own for
+        the rest of the episode (docs/BENCHMARKS.md). This channel points the way to the partner.
+        """
+        r = float(max(1, self.config.observation.window_radius))
+        pos = self.pos.float()
+        d2 = ((pos[:, :, None] - pos[:, None]) ** 2).sum(-1)  # (B, A, A)
+        d2 = torch.where(self.mates > 0, d2, torch.full_like(d2, math.inf))
+        nearest = d2.argmin(-1)  # ties: the lower index
+        mate = torch.gather(pos, 1, nearest[..., None].expand(-1, -1, 2))  # (B, A, 2)
+        here = torch.sqrt(torch.gather(d2, 2, nearest[..., None]))  # (B, A, 1)
+        there = torch.sqrt(((cells.float() - mate[:, :, None]) ** 2).sum(-1))  # (B, A, K*K)
+        progress = ((here - there) / r).clamp(-1.0, 1.0)
+        has_mate = self.mates.sum(1) > 0
+        return torch.where(has_mate[None, :, None], progress, torch.zeros_like(progress))
 
     # ------------------------------------------------------------------ read-outs
 

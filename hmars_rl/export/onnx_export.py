@@ -37,7 +37,9 @@ from hmars_rl.world import World
 from hmars_rl.world.grid import MOVE_NAMES, MOVES, n_moves
 
 #: Bump when a tensor, a channel or a manifest field changes meaning.
-SCHEMA_VERSION = 2  # 2: regional channels 6-7 are region_information and mates_goals (were entropy, obstacles)
+# 2: regional channels 6-7 are region_information and mates_goals (were entropy, obstacles);
+# 3: the window's channel 6, mate_progress, and options.region_draws
+SCHEMA_VERSION = 3
 #: Default opset: the newest one Unity Sentis reads (7-15); ONNX Runtime and Unreal NNE read it too.
 OPSET = 15
 #: The model property that holds the manifest (as JSON, less ``maps``).
@@ -70,6 +72,9 @@ WINDOW_CHANNELS = (
     ("goal_region", [0.0, 1.0], "1 on cells of the agent's goal region, 0 elsewhere or without a goal"),
     ("goal_progress", [-1.0, 1.0], "(d(agent) - d(cell)) / window_radius clipped to [-1, 1]; -1 where "
      "blocked or unreachable, 0 everywhere without a goal (d: path distance to the goal region)"),
+    ("mate_progress", [-1.0, 1.0], "(e(agent) - e(cell)) / window_radius clipped to [-1, 1], e: straight-line "
+     "distance in cells to the nearest other agent of the agent's group (ties: the lower agent index); 0 "
+     "everywhere when the group has no other agent"),
 )
 OPTION_RULES = {
     "decide_when": [
@@ -80,6 +85,9 @@ OPTION_RULES = {
     "on_decision": "goal = chosen region; start_region = region_of_cell at the agent's cell (-1 over an "
                    "obstacle); age = 0",
     "stay": "choosing the current region never arrives: it ends by timeout",
+    "shared_draws": "with region_draws 'shared_by_humans', when the choices are sampled, the humans due in one "
+                    "step draw one number u uniform in [0, 1) and each takes the first region whose cumulative "
+                    "probability (its own model's, in region order) exceeds u * total; everyone else samples alone",
     "each_step": ["decide the options that are due (region models, images of the current state, its "
                   "mates_goals channel from the goals held before these decisions)",
                   "build windows and masks with the new goals; choose every agent's action (cell models)",
@@ -109,13 +117,14 @@ def action_table(connectivity: int) -> list[dict]:
 
 
 def build_manifest(spec, env: EnvConfig, option_timeout: int, max_regions: int, *, opset: int = OPSET,
-                   source: Optional[dict] = None) -> dict[str, Any]:
+                   source: Optional[dict] = None, region_draws: str = "independent") -> dict[str, Any]:
     """The manifest of an export (everything but ``maps``).
 
     :param spec: the team's :class:`~hmars_rl.policies.team.TeamSpec`.
     :param env: the environment config the team was trained in.
     :param option_timeout: steps after which a region option ends.
     :param max_regions: R_max, the padded region count of the region models.
+    :param region_draws: how the team samples region choices (``PolicyConfig.region_draws``).
     :param source: where the weights came from (checkpoint path and digest), or ``None``.
     """
     from hmars_rl.trainers.checkpoint import _versions
@@ -130,6 +139,9 @@ def build_manifest(spec, env: EnvConfig, option_timeout: int, max_regions: int, 
     if [c[0] for c in IMAGE_CHANNELS] != list(spec.image_layout):
         raise ConfigError(f"image channels: the team observes {list(spec.image_layout)}, this exporter describes "
                           f"{[c[0] for c in IMAGE_CHANNELS]}")
+    if [c[0] for c in WINDOW_CHANNELS] != list(spec.window_layout):
+        raise ConfigError(f"window channels: the team observes {list(spec.window_layout)}, this exporter describes "
+                          f"{[c[0] for c in WINDOW_CHANNELS]}")
     images = [{"index": i, "name": n, "observation": o, "range": _value_range(n, r, env), "meaning": m}
               for i, (n, o, r, m) in enumerate(IMAGE_CHANNELS)]
     window = [{"index": i, "name": n, "range": _value_range(n, r, env), "meaning": m}
@@ -160,7 +172,7 @@ def build_manifest(spec, env: EnvConfig, option_timeout: int, max_regions: int, 
                          "window_layout": "window[c, i, j] is the cell (row + i - r, col + j - r), r = window_radius"},
         "actions": actions,
         "masked_logit": MASKED_LOGIT,
-        "options": {"timeout": int(option_timeout), **OPTION_RULES},
+        "options": {"timeout": int(option_timeout), "region_draws": region_draws, **OPTION_RULES},
         "region_grid": {"global_size": g, "pixel_of_cell": "(row * G // H, col * G // W)",
                         "mean_pooling": "pixel (i, j) averages rows floor(i*H/G) .. ceil((i+1)*H/G) - 1 and "
                                         "columns floor(j*W/G) .. ceil((j+1)*W/G) - 1 (adaptive average pooling: "
@@ -220,8 +232,9 @@ def manifest_schema() -> dict:
             "actions": {"type": "array", "minItems": 2,
                         "items": _obj({"index": count, "name": {"enum": [*MOVE_NAMES, "defuse"]}, "delta": delta})},
             "masked_logit": {"type": "number"},
-            "options": _obj({"timeout": pos, "decide_when": {"type": "array", "items": text}, "on_decision": text,
-                             "stay": text, "each_step": {"type": "array", "items": text}}),
+            "options": _obj({"timeout": pos, "region_draws": {"enum": ["independent", "shared_by_humans"]},
+                             "decide_when": {"type": "array", "items": text}, "on_decision": text,
+                             "stay": text, "shared_draws": text, "each_step": {"type": "array", "items": text}}),
             "region_grid": _obj({"global_size": pos, "pixel_of_cell": text, "mean_pooling": text, "pool": text}),
             "cell_size_m": {"type": "number", "exclusiveMinimum": 0},
             "connectivity": {"enum": [4, 8]},
@@ -411,7 +424,8 @@ def export_team(policy, env: EnvConfig, world: World, out_dir: str | Path, *, ma
     spec, folder = policy.spec, Path(out_dir)
     r_max = int(max_regions) if max_regions is not None else world.finest.n_regions
     check_map_fits(world, r_max)
-    manifest = build_manifest(spec, env, policy.cfg.option_timeout, r_max, opset=opset, source=source)
+    manifest = build_manifest(spec, env, policy.cfg.option_timeout, r_max, opset=opset, source=source,
+                              region_draws=policy.cfg.region_draws)
     folder.mkdir(parents=True, exist_ok=True)
     g, k, n = spec.global_size, spec.window, TRACE_BATCH
     gen = torch.Generator().manual_seed(0)

@@ -40,12 +40,14 @@ class TeamSpec:
     #: The names of the image channels (:attr:`SearchCore.IMAGE_LAYOUT`): the same count can mean
     #: other channels in another version.
     image_layout: tuple[str, ...] = SearchCore.IMAGE_LAYOUT
+    #: The names of the window channels (:attr:`SearchCore.WINDOW_LAYOUT`).
+    window_layout: tuple[str, ...] = SearchCore.WINDOW_LAYOUT
 
     @classmethod
     def of(cls, core: SearchCore) -> "TeamSpec":
         return cls(tuple(core.agent_group), core.n_actions, core.WINDOW_CHANNELS, core.window_size,
                    core.GLOBAL_CHANNELS + core.REGIONAL_CHANNELS, core.STATE_CHANNELS,
-                   core.config.observation.global_size, tuple(core.IMAGE_LAYOUT))
+                   core.config.observation.global_size, tuple(core.IMAGE_LAYOUT), tuple(core.WINDOW_LAYOUT))
 
     def agents(self, group: str) -> list[int]:
         return [i for i, g in enumerate(self.agent_groups) if g == group]
@@ -138,15 +140,26 @@ class Act:
     images: Optional[torch.Tensor] = None  # (B, A, C, G, G) when any was due
 
 
-def sample(logits: torch.Tensor, generator: Optional[torch.Generator], temperature: float = 1.0
-           ) -> tuple[torch.Tensor, torch.Tensor]:
+def sample(logits: torch.Tensor, generator: Optional[torch.Generator], temperature: float = 1.0,
+           uniform: Optional[torch.Tensor] = None) -> tuple[torch.Tensor, torch.Tensor]:
     """An action per row from ``softmax(logits / temperature)`` and its log-probability under
-    that distribution; the argmax (log-probability of the untempered policy) at temperature 0."""
+    that distribution; the argmax (log-probability of the untempered policy) at temperature 0.
+
+    :param uniform: (N,) numbers in [0, 1) to draw the rows by inverse CDF (rows given the same
+        number are drawn jointly: each from its own distribution, but alike where those agree);
+        by default each row draws its own.
+    """
     if temperature == 0:
         a = logits.argmax(-1)
         return a, torch.log_softmax(logits, -1).gather(-1, a[:, None]).reshape(-1)
     logp = torch.log_softmax(logits / temperature, -1)
-    a = torch.multinomial(logp.exp(), 1, generator=generator).reshape(-1)
+    if uniform is None:
+        a = torch.multinomial(logp.exp(), 1, generator=generator).reshape(-1)
+    else:
+        cdf = logp.exp().cumsum(-1)
+        # right=True skips choices of probability 0 (flat steps of the CDF): masked regions are never drawn
+        a = torch.searchsorted(cdf, (uniform * cdf[:, -1]).unsqueeze(1), right=True).reshape(-1)
+        a = torch.minimum(a, torch.full_like(a, logits.shape[-1] - 1))
     return a, logp.gather(-1, a[:, None]).reshape(-1)
 
 
@@ -166,6 +179,7 @@ class TeamController:
         self.generator = torch.Generator(device=core.device)
         self.generator.manual_seed(int(seed))
         self.slices = {g: torch.as_tensor(policy.spec.agents(g), dtype=torch.long) for g in policy.spec.groups}
+        self.shared_draws = policy.cfg.region_draws == "shared_by_humans"
 
     @torch.no_grad()
     def act(self) -> Act:
@@ -185,7 +199,9 @@ class TeamController:
                 a = ids[a]
                 net = self.policy.groups[g].region
                 logits = pool_by_world(net.pixel_logits(images[b, a]), core.world_of_env[b], self.pools)
-                choice, lp = sample(masked_logits(logits, rmask[b]), self.generator, self.temperature)
+                shared = self.shared_draws and g == "humans"
+                uniform = torch.rand(B, generator=self.generator)[b] if shared else None  # one number per env
+                choice, lp = sample(masked_logits(logits, rmask[b]), self.generator, self.temperature, uniform)
                 goal[b, a], goal_logp[b, a] = choice, lp
             self.options.start(due, goal)
         window, mask = core.observe_windows()

@@ -17,6 +17,11 @@ class PolicyConfig:
     cell_channels: int = fld(16, "channels of the cell policy's first convolution (the second has twice as many)")
     critic_hidden: int = fld(128, "trunk width of the centralised critics")
     option_timeout: int = fld(4, "steps after which a region option ends even before arrival (and a 'stay' option ends)")
+    region_draws: Literal["independent", "shared_by_humans"] = fld(
+        "shared_by_humans", "how the agents' sampled region choices are drawn: each from its own random number, or "
+                            "the humans of an environment from one shared number per step (each still from its own "
+                            "policy: the same marginals, but two humans whose policies agree go to the same region, "
+                            "where a dyadic defusal needs them both)")
 
     def validate(self) -> None:
         check_at_least(self, 1, "region_hidden", "cell_hidden", "cell_channels", "critic_hidden", "option_timeout")

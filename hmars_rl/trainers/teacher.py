@@ -80,6 +80,10 @@ def rollout(env_config: EnvConfig, map_offsets: list[int], n_envs: int, steps: i
             region["n_regions"].append(region_mask(core)[b].sum(1).numpy())
         core.goal_region.copy_(goals)
         window, mask = core.observe_windows()
+        # The label is the action the simulator executes: a masked one (the teacher's lone defuse
+        # under defuse.mask_idle) is a stay.
+        teacher_action = torch.where(mask.gather(-1, teacher_action[..., None])[..., 0], teacher_action,
+                                     torch.zeros_like(teacher_action))
         cell["window"].append(window.numpy().astype(np.float16))
         cell["mask"].append(mask.numpy())
         cell["action"].append(teacher_action.numpy())

@@ -43,29 +43,38 @@ FIRST_IMAGE_LAYOUT = ("belief", "obstacles", "drones", "humans", "self",
                       "region_expected_mines", "region_entropy", "obstacles", "self")
 
 
+#: The window channels of checkpoints saved before the window's layout was recorded.
+FIRST_WINDOW_LAYOUT = ("belief", "blocked", "searched", "teammates", "goal_region", "goal_progress")
+
+
 def spec_from_dict(d: dict):
     from hmars_rl.policies.team import TeamSpec
 
-    layout = tuple(d.get("image_layout", FIRST_IMAGE_LAYOUT))
-    return TeamSpec(**{**d, "agent_groups": tuple(d["agent_groups"]), "image_layout": layout})
+    return TeamSpec(**{**d, "agent_groups": tuple(d["agent_groups"]),
+                       "image_layout": tuple(d.get("image_layout", FIRST_IMAGE_LAYOUT)),
+                       "window_layout": tuple(d.get("window_layout", FIRST_WINDOW_LAYOUT))})
 
 
 def check_image_layout(spec: dict, path: str | Path) -> None:
     """:class:`CheckpointError` naming both layouts when a checkpoint's team (its saved ``spec``)
-    observes other image channels than this version builds."""
+    observes other image or window channels than this version builds."""
     from hmars_rl.envs.core import SearchCore
 
-    layout = tuple(spec.get("image_layout", FIRST_IMAGE_LAYOUT))
-    if layout != SearchCore.IMAGE_LAYOUT:
-        raise CheckpointError(f"{path}: the team observes image channels {list(layout)}, this version "
-                              f"of hmars_rl builds {list(SearchCore.IMAGE_LAYOUT)}: retrain it (hmars train)")
+    for what, first, built in (("image", FIRST_IMAGE_LAYOUT, SearchCore.IMAGE_LAYOUT),
+                               ("window", FIRST_WINDOW_LAYOUT, SearchCore.WINDOW_LAYOUT)):
+        layout = tuple(spec.get(f"{what}_layout", first))
+        if layout != built:
+            raise CheckpointError(f"{path}: the team observes {what} channels {list(layout)}, this version "
+                                  f"of hmars_rl builds {list(built)}: retrain it (hmars train)")
 
 
 def policy_config_of(payload: dict) -> PolicyConfig:
-    """The network sizes a checkpoint was trained with. Checkpoints written before
-    ``cell_channels`` existed had the cell convolutions' old fixed width, 8."""
+    """The network sizes (and the controller's region draws) a checkpoint was trained with.
+    Checkpoints written before ``cell_channels`` existed had the cell convolutions' old fixed
+    width, 8; those written before ``region_draws`` drew every agent's region independently."""
     sizes = dict(payload["config"]["train"]["policy"])
     sizes.setdefault("cell_channels", 8)
+    sizes.setdefault("region_draws", "independent")
     return from_dict(PolicyConfig, sizes)
 
 

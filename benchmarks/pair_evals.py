@@ -1,0 +1,63 @@
+"""Pair the learned teams of several ``hmars eval --json`` files on their shared episodes.
+
+For teams one version of hmars_rl cannot load together (a checkpoint whose observation layout
+an earlier version built is refused by later ones): each file is written by the version that
+plays its team, on the same maps and episode seeds, and the teacher's episodes, played in each
+file, are checked equal first (same maps, same mines: otherwise the pairing means nothing)::
+
+    python benchmarks/pair_evals.py docs/eval_a.json docs/eval_b.json --json docs/pair.json
+
+Prints each file's teams (defused, with the ratio to the teacher) and every team against the
+first one, paired as ``hmars eval`` pairs checkpoints (:func:`compare_to_first`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("evals", nargs="+", help="JSON files of hmars eval (the teacher's episodes are the first file's)")
+    ap.add_argument("--reference", default=None, help="the team the others are paired against (default: the first)")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+
+    from hmars_rl.evaluation.evaluate import compare_to_first, format_comparison, summarise
+
+    episodes, teams, teacher, seen = [], [], {}, set()
+    for path in args.evals:
+        played = json.load(open(path))["episodes"]
+        for e in played:
+            if e["planner"] == "hmars":
+                key, outcome = (e["map"], e["seed"]), (e["confirmed"], e["defused"], e["steps"])
+                if teacher.setdefault(key, outcome) != outcome:
+                    sys.exit(f"{path}: the teacher's episode {key} differs from an earlier file's "
+                             f"({outcome} against {teacher[key]}): not the same episodes")
+            elif e.get("checkpoint") and f"{e['checkpoint']}@{path}" not in seen:
+                seen.add(f"{e['checkpoint']}@{path}")
+                # the same path in two files (a checkpoint retrained in place) is two teams
+                team = e["checkpoint"] if e["checkpoint"] not in teams else f"{e['checkpoint']} ({path})"
+                teams.append(team)
+                episodes += [{**x, "checkpoint": team} for x in played if x.get("checkpoint") == e["checkpoint"]]
+    if args.reference:
+        if args.reference not in teams:
+            sys.exit(f"--reference {args.reference}: not among the teams {teams}")
+        teams.insert(0, teams.pop(teams.index(args.reference)))
+    refs = [{**e, "checkpoint": None} for e in json.load(open(args.evals[0]))["episodes"] if e["planner"] == "hmars"]
+    per_team = {c: summarise([e for e in episodes if e["checkpoint"] == c] + refs)["learned"] for c in teams}
+    for c, s in per_team.items():
+        d, r = s["defused"], s.get("defused_vs_hmars")
+        ratio = f", {r['ratio']:.3f} [{r['ci95'][0]:.3f}, {r['ci95'][1]:.3f}] of the teacher" if r else ""
+        print(f"{c}: defused {d['mean']:.2f} [{d['ci95'][0]:.2f}, {d['ci95'][1]:.2f}]{ratio}")
+    versus = compare_to_first(episodes, teams)
+    print(format_comparison(teams[0], versus))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"evals": args.evals, "teams": teams, "per_team": per_team, "versus_first": versus}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
