@@ -22,6 +22,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("evals", nargs="+", help="JSON files of hmars eval (the teacher's episodes are the first file's)")
     ap.add_argument("--reference", default=None, help="the team the others are paired against (default: the first)")
+    ap.add_argument("--tail", type=int, default=3,
+                    help="also count each team's episodes with at most this many defused")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
 
@@ -48,15 +50,20 @@ def main() -> None:
         teams.insert(0, teams.pop(teams.index(args.reference)))
     refs = [{**e, "checkpoint": None} for e in json.load(open(args.evals[0]))["episodes"] if e["planner"] == "hmars"]
     per_team = {c: summarise([e for e in episodes if e["checkpoint"] == c] + refs)["learned"] for c in teams}
+    tails = {c: sum(e["defused"] <= args.tail for e in episodes if e["checkpoint"] == c) for c in teams}
+    tails["teacher"] = sum(e["defused"] <= args.tail for e in refs)
     for c, s in per_team.items():
         d, r = s["defused"], s.get("defused_vs_hmars")
         ratio = f", {r['ratio']:.3f} [{r['ci95'][0]:.3f}, {r['ci95'][1]:.3f}] of the teacher" if r else ""
-        print(f"{c}: defused {d['mean']:.2f} [{d['ci95'][0]:.2f}, {d['ci95'][1]:.2f}]{ratio}")
+        print(f"{c}: defused {d['mean']:.2f} [{d['ci95'][0]:.2f}, {d['ci95'][1]:.2f}]{ratio}; "
+              f"{tails[c]} of {s['episodes']} episodes at most {args.tail}")
+    print(f"teacher: {tails['teacher']} of {len(refs)} episodes at most {args.tail} defused")
     versus = compare_to_first(episodes, teams)
     print(format_comparison(teams[0], versus))
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"evals": args.evals, "teams": teams, "per_team": per_team, "versus_first": versus}, f, indent=1)
+            json.dump({"evals": args.evals, "teams": teams, "per_team": per_team, "versus_first": versus,
+                       f"episodes_with_at_most_{args.tail}_defused": tails}, f, indent=1)
 
 
 if __name__ == "__main__":

@@ -43,12 +43,14 @@ def main() -> None:
     humans = [a for a, g in enumerate(core.agent_group) if g == "humans"]
     rows = []
 
+    def open_mines():
+        return (core.mine_confirmed[0] & ~core.mine_defused[0]).tolist()
+
     def on_step(view, decisions):
         rows.append({"t": int(view.t[0]), "humans": core.pos[0, humans].tolist(),
                      "goals": [decisions[view.agent_names[a]].target_region for a in humans],
                      "actions": [decisions[view.agent_names[a]].action for a in humans],
-                     "open_mines": [divmod(int(c), core.W) for c, ok in
-                                    zip(core.mine_cell[0].tolist(), (core.mine_confirmed[0] & ~core.mine_defused[0]).tolist()) if ok],
+                     "open_mines": [divmod(int(c), core.W) for c, ok in zip(core.mine_cell[0].tolist(), open_mines()) if ok],
                      "progress": int(core.mine_progress[0].sum()), "defused": int(core.mine_defused[0].sum())})
 
     log = run_episode(core, planner, seed=args.seed, max_steps=args.steps, on_step=on_step)

@@ -49,6 +49,7 @@ env:
     mode: dyadic
     radius: 1.5
     steps: 3
+    mask_idle: true
   reward:
     confirm: 1.0
     defuse: 5.0
@@ -78,6 +79,7 @@ train:
     cell_channels: 16
     critic_hidden: 128
     option_timeout: 4
+    region_draws: shared_by_humans
   teacher:
     envs: 64
     steps: 300

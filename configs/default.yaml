@@ -75,6 +75,7 @@ train:                      # `make train`: imitation of tabular H-MARS, then MA
     cell_channels: 16
     critic_hidden: 128
     option_timeout: 4       # a region option ends on arrival or after 4 steps
+    region_draws: shared_by_humans   # the humans draw their region choices from one number per step
   teacher:
     envs: 64
     steps: 300

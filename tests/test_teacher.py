@@ -74,3 +74,23 @@ def test_a_fractional_epoch_visits_that_share_of_each_levels_rows():
         bc.clone(policy, data, pools, epochs=1, batch_size=8, lr=1e-3, seed=0, epoch_fraction=0.0)
     with pytest.raises(ValueError, match="augment: levels are 'cell' and 'region', got \\('cells',\\)"):
         bc.clone(policy, data, pools, epochs=1, batch_size=8, lr=1e-3, seed=0, augment=("cells",))
+
+
+def test_the_teachers_masked_waiting_defuse_is_labelled_as_the_stay_the_simulator_executes():
+    """Under defuse.mask_idle the teacher plays the same states (a masked defuse is a stay) and its
+    labels differ only where its lone waiting defuse is masked: there the label is stay."""
+    import dataclasses
+
+    env, _ = setup()
+    out = {}
+    for idle in (False, True):
+        cfg = dataclasses.replace(env, defuse=dataclasses.replace(env.defuse, mask_idle=idle))
+        out[idle] = teacher.rollout(cfg, [0], 2, 120, seed=3, region_every=4)
+    np.testing.assert_array_equal(out[False]["cell_window"], out[True]["cell_window"])
+    defuse = out[True]["cell_mask"].shape[1] - 1
+    changed = out[False]["cell_action"] != out[True]["cell_action"]
+    assert changed.any()  # the teacher waited at a mine alone at least once
+    assert (out[False]["cell_action"][changed] == defuse).all() and (out[True]["cell_action"][changed] == 0).all()
+    assert not out[True]["cell_mask"][changed, defuse].any() and out[False]["cell_mask"][changed, defuse].all()
+    legal = np.take_along_axis(out[True]["cell_mask"], out[True]["cell_action"][:, None].astype(np.int64), 1)
+    assert legal.all()

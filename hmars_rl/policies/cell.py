@@ -1,9 +1,9 @@
 """The cell policy: phases 1 and 3 of H-MARS (and the travel of phase 2) as a learned choice.
 
 An egocentric window CNN over the ``window`` observation (belief, blocked, searched,
-teammates, goal region, progress toward the goal region): the goal region conditions it
-through its two channels. Outputs masked logits over the simulator's actions (stay, moves,
-defuse).
+teammates, goal region, progress toward the goal region, progress toward the nearest group
+mate): the goal region conditions it through its two channels. Outputs masked logits over
+the simulator's actions (stay, moves, defuse).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from hmars_rl.policies.region import masked_logits
 class CellPolicy(nn.Module):
     """Window CNN -> masked action logits.
 
-    :param in_channels: window channels (6).
+    :param in_channels: window channels (7: :attr:`SearchCore.WINDOW_LAYOUT`).
     :param window: window side K = 2r + 1 (at least 5).
     :param n_actions: simulator actions (moves + stay + defuse).
     :param hidden: width of the last hidden layer.
