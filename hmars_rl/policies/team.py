@@ -159,7 +159,7 @@ def sample(logits: torch.Tensor, generator: Optional[torch.Generator], temperatu
         cdf = logp.exp().cumsum(-1)
         # right=True skips choices of probability 0 (flat steps of the CDF): masked regions are never drawn
         a = torch.searchsorted(cdf, (uniform * cdf[:, -1]).unsqueeze(1), right=True).reshape(-1)
-        a = torch.minimum(a, torch.full_like(a, logits.shape[-1] - 1))
+        a = a.clamp_max(logits.shape[-1] - 1)  # a rounding guard: u * total < total
     return a, logp.gather(-1, a[:, None]).reshape(-1)
 
 

@@ -55,7 +55,7 @@ def spec_from_dict(d: dict):
                        "window_layout": tuple(d.get("window_layout", FIRST_WINDOW_LAYOUT))})
 
 
-def check_image_layout(spec: dict, path: str | Path) -> None:
+def check_layouts(spec: dict, path: str | Path) -> None:
     """:class:`CheckpointError` naming both layouts when a checkpoint's team (its saved ``spec``)
     observes other image or window channels than this version builds."""
     from hmars_rl.envs.core import SearchCore
@@ -82,7 +82,7 @@ def load_policy(path: str | Path):
     """The team of a checkpoint (``weights_only`` load; a clear error for a damaged or foreign file)."""
     payload = load_checkpoint(path)
     try:
-        check_image_layout(payload["spec"], path)  # a CheckpointError of its own, not caught below
+        check_layouts(payload["spec"], path)  # a CheckpointError of its own, not caught below
         spec = spec_from_dict(payload["spec"])
         policy = build_policy(spec, policy_config_of(payload), 0)
         policy.load_state_dict(payload["policy"])
@@ -97,7 +97,7 @@ def start_from_imitation(imitation: str | Path, run: Path, config: dict) -> Path
     empty run folder ``run`` under ``config`` (a dict of the experiment: the same env and networks,
     checked on resume; other MAPPO settings free), so ``--resume`` starts MAPPO from it."""
     payload = load_checkpoint(imitation)
-    check_image_layout(payload["spec"], imitation)
+    check_layouts(payload["spec"], imitation)
     if payload["counters"]["phase"] != "imitation":
         raise CheckpointError(f"{imitation}: phase {payload['counters']['phase']!r}, need an imitation checkpoint")
     payload["config"] = config
@@ -247,7 +247,7 @@ def _train(exp, cfg: TrainConfig, env_cfg: EnvConfig, *, resume: bool, progress:
             raise CheckpointError(f"{ckdir}: no readable checkpoint to resume from")
         path, saved = found
         _check_against_run(config_dict, saved, path)
-        check_image_layout(saved["spec"], path)
+        check_layouts(saved["spec"], path)
         policy.load_state_dict(saved["policy"])
         counters = dict(saved["counters"])
         say(f"resuming {path.name}: phase {counters['phase']}, iteration {counters['iteration']}, "
