@@ -116,3 +116,17 @@ def test_the_kl_term_reads_the_losss_own_logits(level):
     assert torch.allclose(grads[0], grads[1], rtol=1e-4, atol=1e-7)
     with pytest.raises(RuntimeError, match="did not run its actor"):
         trainer.loss_logits[(g, level)].take()  # taken once: a stale value is never read twice
+
+
+def test_a_linear_learning_rate_anneals_from_the_iteration_counter():
+    trainer = make_trainer(lr_schedule="linear", iterations=10, lr=1e-3)
+    ro = trainer.collectors.collect()
+    logged = {}
+    for iteration in (0, 4, 9):
+        trainer.update(ro, iteration=iteration, log=lambda k, v, i: logged.__setitem__((k, i), v))
+        expected = 1e-3 * (1 - iteration / 10)
+        assert all(g["lr"] == pytest.approx(expected) for g in trainer.opt.param_groups)
+        assert logged[("charts/learning_rate", iteration)] == pytest.approx(expected)
+    constant = make_trainer(lr=1e-3, iterations=10)
+    constant.update(ro, iteration=9, log=lambda *a: None)
+    assert all(g["lr"] == 1e-3 for g in constant.opt.param_groups)

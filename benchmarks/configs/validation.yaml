@@ -95,6 +95,7 @@ train:                      # `make train`: imitation of tabular H-MARS, then MA
     epochs: 1               # one pass per rollout learned as much as three, at 1.55x the throughput (docs/BENCHMARKS.md)
     minibatch_size: 1024
     lr: 0.0003
+    lr_schedule: constant   # or linear: CleanRL's annealing to 0 over the iterations
     gamma: 0.99
     lmbda: 0.95
     clip_epsilon: 0.2

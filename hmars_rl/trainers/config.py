@@ -71,6 +71,8 @@ class PPOConfig:
     epochs: int = fld(1, "passes over a rollout per update (1 ended level with 3 or above it from three clones, docs/BENCHMARKS.md)")
     minibatch_size: int = fld(1024, "transitions per gradient step (per group; the cell level)")
     lr: float = fld(3e-4, "Adam learning rate")
+    lr_schedule: Literal["constant", "linear"] = fld(
+        "constant", "constant: lr throughout; linear: lr * (1 - i / iterations) at iteration i (CleanRL's anneal_lr)")
     gamma: float = fld(0.99, "discount per step (the region level discounts gamma^tau)")
     lmbda: float = fld(0.95, "GAE lambda")
     clip_epsilon: float = fld(0.2, "PPO ratio clip (<= 0.2)")

@@ -153,6 +153,13 @@ class MAPPOTrainer:
         self.collectors.load_state_dict(state["collectors"])
         self.gen.set_state(state["rng"])
 
+    def learning_rate(self, iteration: int) -> float:
+        """The learning rate of MAPPO iteration ``iteration`` (0-based), from the counter alone, so
+        a resumed run continues the schedule where it stopped."""
+        if self.cfg.lr_schedule == "constant":
+            return self.cfg.lr
+        return self.cfg.lr * (1.0 - iteration / max(self.cfg.iterations, 1))
+
     def kl_weight(self, iteration: int) -> float:
         return self.cfg.kl_coef * max(0.0, 1.0 - iteration / self.cfg.kl_decay_iterations)
 
@@ -244,6 +251,9 @@ class MAPPOTrainer:
         cfg = self.cfg
         warm = iteration < cfg.critic_warmup_iterations
         kl_w = self.kl_weight(iteration)
+        lr = self.learning_rate(iteration)
+        for group in self.opt.param_groups:
+            group["lr"] = lr
         states = pooled_state(ro.state)
         for (g, level), loss_fn in self.losses.items():
             if cfg.train_levels not in ("both", level):
@@ -282,6 +292,7 @@ class MAPPOTrainer:
                 prefix = "charts" if k in ("clip_fraction", "approx_kl", "explained_variance") else "losses"
                 log(f"{prefix}/{g}/{level}_{k}", v / max(count, 1), iteration)
         log("charts/kl_weight", kl_w, iteration)
+        log("charts/learning_rate", lr, iteration)
 
     def iterate(self, iteration: int, log: Callable[[str, float, int], None]) -> dict:
         t0 = time.perf_counter()
