@@ -1,5 +1,6 @@
 # The long run of the benchmarks (docs/BENCHMARKS.md): the default task and team, more teacher
-# data, six DAgger rounds and ten times the MAPPO iterations (one epoch per update, the default). Fields not named here keep the
+# data, six DAgger rounds, and 200 MAPPO iterations (80 in the default) with the KL to the clone
+# decaying over 100 and the learning rate annealed to 0. Fields not named here keep the
 # dataclass defaults (configs/default.yaml is not read), which are the embedded default's except
 # env.defuse.mask_idle, named here as configs/default.yaml sets it.
 env:
@@ -15,3 +16,4 @@ train:
   ppo:
     iterations: 200
     kl_decay_iterations: 100
+    lr_schedule: linear   # annealed to 0: with a constant rate the run collapsed after iteration 180 (docs/BENCHMARKS.md)
