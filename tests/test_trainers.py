@@ -47,6 +47,21 @@ def test_resume_continues_with_the_same_counters_and_numbers(straight, tmp_path)
         assert torch.equal(want_params[k], got_params[k]), k
 
 
+def test_resume_continues_an_annealed_learning_rate(tmp_path):
+    exp = tiny(tmp_path / "straight", lr_schedule="linear")
+    straight_run = train(exp, progress=False, say=lambda m: None)
+    split = tiny(tmp_path / "split", lr_schedule="linear")
+    train(split, progress=False, say=lambda m: None, stop_after=2)
+    resumed = train(split, resume=True, progress=False, say=lambda m: None)
+    want_params, want_counters = final_state(straight_run)
+    got_params, got_counters = final_state(resumed)
+    assert got_counters == want_counters
+    assert all(torch.equal(want_params[k], got_params[k]) for k in want_params)
+    # and the schedule did change the numbers: a constant rate ends elsewhere
+    constant_params, _ = final_state(train(tiny(tmp_path / "constant"), progress=False, say=lambda m: None))
+    assert any(not torch.equal(want_params[k], constant_params[k]) for k in want_params)
+
+
 def test_saved_policy_loads_with_equal_parameters(straight):
     policy = load_policy(straight["checkpoint"])
     saved = load_checkpoint(straight["checkpoint"])["policy"]

@@ -105,6 +105,11 @@ def _loss(actor: ProbabilisticActor, critic: TensorDictModule, cfg: PPOConfig, p
     return loss
 
 
+def _linear_decay(iteration: int, span: int) -> float:
+    """1 at iteration 0, falling linearly to 0 at ``span`` and staying there."""
+    return max(0.0, 1.0 - iteration / span)
+
+
 class MAPPOTrainer:
     """Both levels of every group, their losses and one optimiser."""
 
@@ -158,10 +163,10 @@ class MAPPOTrainer:
         a resumed run continues the schedule where it stopped."""
         if self.cfg.lr_schedule == "constant":
             return self.cfg.lr
-        return self.cfg.lr * (1.0 - iteration / max(self.cfg.iterations, 1))
+        return self.cfg.lr * _linear_decay(iteration, max(self.cfg.iterations, 1))
 
     def kl_weight(self, iteration: int) -> float:
-        return self.cfg.kl_coef * max(0.0, 1.0 - iteration / self.cfg.kl_decay_iterations)
+        return self.cfg.kl_coef * _linear_decay(iteration, self.cfg.kl_decay_iterations)
 
     # ------------------------------------------------------------------ batches
 
