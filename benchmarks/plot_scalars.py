@@ -5,8 +5,9 @@ in the docs (what located the long run's late collapse, docs/BENCHMARKS.md)::
         --tags losses/drones/cell_kl_teacher charts/episode_defused --last 200 --smooth 10 --out docs/long_lr_schedule.png
 
 A run is ``LABEL=FOLDER`` (every ``events.out.tfevents.*`` in the folder, later files overriding
-earlier ones at the same step). ``--last N`` keeps each run's last N steps, renumbered from 0 (steps
-by value: ``charts/episode_*`` skips iterations in which no episode ended). ``--smooth K`` draws a trailing mean of K steps over the raw points.
+earlier ones at the same step). ``--last N`` keeps each run's last N steps, renumbered from 0
+(steps by value: ``charts/episode_*`` skips iterations in which no episode ended). ``--smooth K``
+draws a trailing mean of K steps over the raw points.
 """
 
 from __future__ import annotations

@@ -47,7 +47,7 @@ def test_resume_continues_with_the_same_counters_and_numbers(straight, tmp_path)
         assert torch.equal(want_params[k], got_params[k]), k
 
 
-def test_resume_continues_an_annealed_learning_rate(tmp_path):
+def test_resume_continues_an_annealed_learning_rate(straight, tmp_path):
     exp = tiny(tmp_path / "straight", lr_schedule="linear")
     straight_run = train(exp, progress=False, say=lambda m: None)
     split = tiny(tmp_path / "split", lr_schedule="linear")
@@ -57,8 +57,8 @@ def test_resume_continues_an_annealed_learning_rate(tmp_path):
     got_params, got_counters = final_state(resumed)
     assert got_counters == want_counters
     assert all(torch.equal(want_params[k], got_params[k]) for k in want_params)
-    # and the schedule did change the numbers: a constant rate ends elsewhere
-    constant_params, _ = final_state(train(tiny(tmp_path / "constant"), progress=False, say=lambda m: None))
+    # and the schedule did change the numbers: the constant rate (``straight``) ends elsewhere
+    constant_params, _ = final_state(straight)
     assert any(not torch.equal(want_params[k], constant_params[k]) for k in want_params)
 
 
