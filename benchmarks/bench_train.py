@@ -15,6 +15,10 @@ the update (the profiler counts forward convolutions and every matrix product; a
 backward is counted as twice its forward, for the input and the weight gradients), and a
 2048 x 2048 matrix product measures the machine's best rate at the same thread count. The
 ceiling is the env-steps/s of an iteration that did nothing but that arithmetic at that rate.
+
+``--envs 32 64 128`` times each layout at each number of environments per rollout
+(``train.ppo.envs``; by default the config's): the rollout's networks see larger batches and the
+region update's sample cap (``ppo.region_samples``) is shared by more env-steps.
 """
 
 from __future__ import annotations
@@ -72,7 +76,11 @@ def main() -> None:
     ap.add_argument("--layouts", nargs="+", default=["direct:1:sync"], help="backend:collectors:sync|async")
     ap.add_argument("--json", default=None)
     ap.add_argument("--flops", action="store_true", help="also count the arithmetic of an iteration (direct layouts)")
+    ap.add_argument("--envs", type=int, nargs="+", default=None,
+                    help="environments per rollout to time each layout at (default: the config's train.ppo.envs)")
     args = ap.parse_args()
+    if args.envs and min(args.envs) < 1:
+        ap.error(f"--envs: need positive counts, got {args.envs}")
 
     from hmars_rl.envs.core import SearchCore
     from hmars_rl.envs.factory import make_worlds
@@ -90,7 +98,8 @@ def main() -> None:
     ppo = exp.train.ppo
     ppo.critic_warmup_iterations = 0  # time the full update from the first iteration
     rows = []
-    for layout in args.layouts:
+    for n_envs, layout in [(e, lay) for e in (args.envs or [ppo.envs]) for lay in args.layouts]:
+        ppo.envs = n_envs
         backend, n, sync = parse_layout(layout)
         core = SearchCore(exp.env, worlds, ppo.envs)
         policy = build_policy(TeamSpec.of(core), exp.train.policy, 0)

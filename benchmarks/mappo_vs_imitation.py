@@ -6,7 +6,8 @@ with its own ``train.ppo`` overrides and trains ``--iterations`` MAPPO iteration
 checkpoint and every variant's final checkpoint play the same held-out episodes (map, mines and
 seed shared), and each variant is compared with imitation pair by pair
 (:func:`hmars_rl.evaluation.evaluate.compare_to_first`). A variant is written
-``name:field=value,field=value`` over ``train.ppo`` fields, e.g.::
+``name:field=value,field=value`` over ``train.ppo`` fields (``train.seed=1``, a field named from
+``train``, changes the trainer's seed: the rollouts' and minibatches' draws), e.g.::
 
     .venv/bin/python benchmarks/mappo_vs_imitation.py RUN/imitation.pt --iterations 40 \\
         --variants default: kl_held:kl_decay_iterations=1000000 --json docs/mappo_vs_imitation.json
@@ -83,8 +84,12 @@ def run_variant(imitation: str, work: Path, name: str, overrides: dict, iteratio
     every = eval_every if eval_every > 0 else max(1, iterations)
     cfg["train"] = {**cfg["train"], "name": name, "runs_dir": str(work), "checkpoint_every": every,
                     "keep_checkpoints": -(-iterations // every) + 1}
-    cfg["train"]["ppo"] = {**cfg["train"]["ppo"], **overrides, "iterations": iterations}
+    ppo = {k: v for k, v in overrides.items() if not k.startswith("train.")}
+    cfg["train"].update({k.removeprefix("train."): v for k, v in overrides.items() if k.startswith("train.")})
+    cfg["train"]["ppo"] = {**cfg["train"]["ppo"], **ppo, "iterations": iterations}
     print(ppo_differences(name, cfg["train"]["ppo"]))
+    for key in (k for k in overrides if k.startswith("train.")):
+        print(f"{name}: {key}={overrides[key]}")
     cfg["train"]["eval"] = {**cfg["train"]["eval"], "maps": 0}
     exp = from_dict(ExperimentConfig, cfg)  # validated: a bad override names its field
     start_from_imitation(imitation, work / name, cfg)
@@ -134,7 +139,7 @@ def plot_curves(path: str, runs: dict, report: dict, args) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("imitation", help="an imitation checkpoint (RUN/imitation.pt of hmars train)")
-    ap.add_argument("--variants", nargs="+", default=["default:"], help="name:field=value,... over train.ppo")
+    ap.add_argument("--variants", nargs="+", default=["default:"], help="name:field=value,... over train.ppo (train.FIELD=value: over train)")
     ap.add_argument("--iterations", type=int, default=40)
     ap.add_argument("--maps", type=int, default=50, help="held-out maps of the paired evaluation")
     ap.add_argument("--heldout-seed", type=int, default=100000,

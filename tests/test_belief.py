@@ -133,6 +133,18 @@ def test_expected_entropy_reduction_in_float32_stays_near_float64():
         assert np.abs(got - ref).max() < 1e-6
 
 
+def test_torch_entropy_is_the_xlogy_form_bit_for_bit():
+    """The torch branch uses ``entr`` for speed; it must give the xlogy form's numbers exactly, so
+    that runs before and after the change are the same runs."""
+    from torch.special import xlogy
+
+    for dtype in (torch.float32, torch.float64):
+        p = torch.rand(10_000, generator=torch.Generator().manual_seed(0), dtype=dtype)
+        p[:3], p[3:6] = 0.0, 1.0
+        q = 1 - p
+        assert torch.equal(bel.binary_entropy(p), -(xlogy(p, p) + xlogy(q, q)))
+
+
 def test_numpy_and_torch_kernels_agree():
     rng = np.random.default_rng(0)
     p = rng.random(500)

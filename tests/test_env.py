@@ -325,6 +325,24 @@ def test_mates_goals_show_the_goals_of_the_other_agents_of_the_group(small_world
     np.testing.assert_array_equal(regional[0, :, 2].numpy(), got)
 
 
+def test_region_inputs_of_some_agents_are_their_rows_of_the_full_images(small_world):
+    """The rollout and the teacher build images for the agents choosing a region only; those must
+    be the same numbers as the full observation's, per-environment channels included."""
+    from tests.conftest import make_world
+
+    core = make_core(short_config(start="random"), 5, worlds=[small_world, make_world(seed=5)])
+    core.reset(seed=1)
+    run(core, 12)
+    core.goal_region.copy_(torch.randint(-1, 3, core.goal_region.shape, generator=torch.Generator().manual_seed(0)))
+    b, a = torch.tensor([4, 0, 0, 2, 4]), torch.tensor([1, 0, 3, 2, 3])  # env 1 and 3 absent, env 0 twice
+    full = torch.cat(core.observe_images(), 2)
+    assert torch.equal(core.region_inputs(b, a), full[b, a])
+    assert torch.equal(core.region_inputs(b, a, core.pooled_maps()), full[b, a])
+    envs = torch.tensor([0, 2, 4])
+    assert torch.equal(core.region_information(envs), core.region_information()[envs])
+    assert torch.equal(core.region_expected_targets(envs), core.region_expected_targets()[envs])
+
+
 def test_planner_view_shares_memory_and_hides_mines(small_world):
     core = make_core(short_config(start="random"), 4, worlds=[small_world])
     core.reset(seed=0)

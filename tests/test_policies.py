@@ -53,7 +53,13 @@ def test_pool_by_world_equals_per_sample_products():
     px = torch.randn(9, 64, generator=gen)
     world = torch.tensor([2, 0, 1, 2, 2, 0, 1, 1, 0])
     want = torch.stack([pools[w] @ px[i] for i, w in enumerate(world.tolist())])
-    assert torch.allclose(pool_by_world(px, world, pools), want, atol=1e-5)
+    got = pool_by_world(px, world, pools)
+    assert torch.allclose(got, want, atol=1e-5)
+    by_mask = torch.zeros_like(got)  # each map's rows selected by a mask: the same products, bit for bit
+    for w in range(3):
+        by_mask[world == w] = px[world == w] @ pools[w].t()
+    assert torch.equal(got, by_mask)
+    assert pool_by_world(px[:0], world[:0], pools).shape == (0, 5)
 
 
 def test_region_policy_works_for_any_map_size_and_region_count():

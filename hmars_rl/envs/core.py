@@ -530,22 +530,28 @@ class SearchCore:
         """Region ids with obstacles (and the dummy slot) sent to one overflow slot, max_regions."""
         return torch.where(region >= 0, region, torch.full_like(region, self.max_regions))
 
-    def region_expected_targets(self) -> torch.Tensor:
-        """(B, max_regions) expected mines per finest region: the sum of p over its cells."""
-        return self._region_sums(self.belief)
+    def region_expected_targets(self, envs: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """(B, max_regions) expected mines per finest region: the sum of p over its cells (the rows
+        of environments ``envs`` only, when given)."""
+        return self._region_sums(self._env_rows(self.belief, envs), envs)
 
-    def _region_sums(self, per_cell: torch.Tensor) -> torch.Tensor:
-        """(B, max_regions) sums over each finest region of a (B, HW + 1) per-cell table."""
-        out = torch.zeros(self.B, self.max_regions + 1, device=self.device)
-        out.scatter_add_(1, self.region_slot, per_cell)
+    def _env_rows(self, table: torch.Tensor, envs: Optional[torch.Tensor]) -> torch.Tensor:
+        return table if envs is None else table[envs]
+
+    def _region_sums(self, per_cell: torch.Tensor, envs: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """(B or E, max_regions) sums over each finest region of a (B or E, HW + 1) per-cell table."""
+        out = torch.zeros(per_cell.shape[0], self.max_regions + 1, device=self.device)
+        out.scatter_add_(1, self._env_rows(self.region_slot, envs), per_cell)
         return out[:, : self.max_regions]
 
-    def region_information(self) -> torch.Tensor:
+    def region_information(self, envs: Optional[torch.Tensor] = None) -> torch.Tensor:
         """(B, max_regions) the drones' region objective: the expected entropy reduction of one drone
-        reading, summed over each region's cells, in bits (H-MARS's phase 2 for drones, ``M_R``)."""
+        reading, summed over each region's cells, in bits (H-MARS's phase 2 for drones, ``M_R``);
+        the rows of environments ``envs`` only, when given."""
         d = self.config.drones
-        bits = bel.expected_entropy_reduction(self.belief, d.pd, d.pfa).clamp_min(0.0) / math.log(2.0)
-        return self._region_sums(bits)
+        belief = self._env_rows(self.belief, envs)
+        bits = bel.expected_entropy_reduction(belief, d.pd, d.pfa).clamp_min(0.0) / math.log(2.0)
+        return self._region_sums(bits, envs)
 
     def mates_goals(self) -> torch.Tensor:
         """(B, A, G, G) per agent, the pooled number of *other* agents of its group whose goal region
@@ -600,12 +606,12 @@ class SearchCore:
         - ``state`` (B, 7, G, G): belief, obstacles, drones, humans, confirmed open mines,
           searched, time left
         """
-        pooled = self._pooled_maps()
+        pooled = self.pooled_maps()
         glob, regional = self.observe_images(pooled)
         return {"global": glob, "regional": regional, "window": self._windows(),
                 "action_mask": self.action_mask(), "state": self.state(pooled)}
 
-    def _pooled_maps(self) -> torch.Tensor:
+    def pooled_maps(self) -> torch.Tensor:
         """(B, 3, G, G) pooled belief, obstacles and searched: shared by images and state."""
         obstacles = (~self.free[:, : self.HW]).float().view(self.B, 1, self.H, self.W)
         return self._pool(torch.cat([self.grid_view(self.belief)[:, None], obstacles,
@@ -615,20 +621,53 @@ class SearchCore:
         return self._agent_maps(self.is_drone), self._agent_maps(~self.is_drone)
 
     def observe_images(self, pooled: Optional[torch.Tensor] = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """``global`` (B, A, 5, G, G) and ``regional`` (B, A, 4, G, G): the region policy's input."""
-        B, A, g = self.B, self.A, self.config.observation.global_size
-        pooled = self._pooled_maps() if pooled is None else pooled
+        """``global`` (B, A, 5, G, G) and ``regional`` (B, A, 4, G, G): the region policy's input
+        (views into one tensor of :meth:`region_inputs` for every agent)."""
+        g = self.config.observation.global_size
+        b, a = torch.nonzero(torch.ones(self.B, self.A, dtype=torch.bool, device=self.device), as_tuple=True)
+        images = self.region_inputs(b, a, pooled).view(self.B, self.A, -1, g, g)
+        return images[:, :, : self.GLOBAL_CHANNELS], images[:, :, self.GLOBAL_CHANNELS :]
+
+    def region_inputs(self, b: torch.Tensor, a: torch.Tensor, pooled: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """(D, 9, G, G) ``global`` then ``regional`` channels (:attr:`IMAGE_LAYOUT`) of agent ``a[i]``
+        of environment ``b[i]``: the images of the agents choosing a region, and nothing for the
+        others. The per-environment channels are computed for the environments in ``b`` only (the
+        drones' information channel is the costliest part of an observation).
+
+        :param pooled: :meth:`pooled_maps` when the caller has them already (see :meth:`state`).
+        """
+        g, nglob = self.config.observation.global_size, self.GLOBAL_CHANNELS
+        pooled = self.pooled_maps() if pooled is None else pooled
         drones, humans = self._team_maps()
-        eye = torch.eye(A, dtype=torch.bool, device=self.device)
-        selves = torch.stack([self._agent_maps(eye[a]) for a in range(A)], 1)[:, :, None]
-        shared = torch.stack([pooled[:, 0], pooled[:, 1], drones, humans], 1)[:, None].expand(B, A, 4, g, g)
-        per_region = torch.stack([self.region_expected_targets(), self.region_information()], 1)  # (B, 2, R)
-        pad = torch.zeros(B, 2, 1, device=self.device)
-        slots = self.region_slot[:, None].expand(B, 2, -1)
-        painted = torch.gather(torch.cat([per_region, pad], 2), 2, slots)  # (B, 2, HW + 1)
-        regional = self._pool(painted[:, :, : self.HW].reshape(B, 2, self.H, self.W))[:, None].expand(B, A, 2, g, g)
-        own = torch.cat([self.mates_goals()[:, :, None], selves], 2)
-        return _stack_channels(shared, selves), _stack_channels(regional, own)
+        envs, row = torch.unique(b, return_inverse=True)
+        selves = self._agent_pixels(b, a)
+        out = torch.empty(len(b), nglob + self.REGIONAL_CHANNELS, g, g, device=self.device)
+        out[:, :2] = pooled[b, :2]
+        out[:, 2] = drones[b]
+        out[:, 3] = humans[b]
+        out[:, nglob - 1] = selves
+        out[:, nglob : nglob + 2] = self._regional_maps(envs)[row]
+        out[:, nglob + 2] = self.mates_goals()[b, a]
+        out[:, nglob + 3] = selves
+        return out
+
+    def _agent_pixels(self, b: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """(D, G, G) one-hot pooled pixel of agent ``a[i]`` of environment ``b[i]`` (its ``self`` channel)."""
+        g = self.config.observation.global_size
+        pos = self.pos[b, a]
+        pixel = ((pos[:, 0] * g) // self.H) * g + (pos[:, 1] * g) // self.W
+        out = torch.zeros(len(b), g * g, device=self.device)
+        out.scatter_(1, pixel[:, None], 1.0)
+        return out.view(-1, g, g)
+
+    def _regional_maps(self, envs: torch.Tensor) -> torch.Tensor:
+        """(E, 2, G, G) of environments ``envs``: each cell painted with its finest region's
+        expected mines and the drones' information of the region, then pooled."""
+        per_region = torch.stack([self.region_expected_targets(envs), self.region_information(envs)], 1)  # (E, 2, R)
+        pad = torch.zeros(len(envs), 2, 1, device=self.device)
+        slots = self.region_slot[envs][:, None].expand(-1, 2, -1)
+        painted = torch.gather(torch.cat([per_region, pad], 2), 2, slots)  # (E, 2, HW + 1)
+        return self._pool(painted[:, :, : self.HW].reshape(len(envs), 2, self.H, self.W))
 
     def observe_windows(self) -> tuple[torch.Tensor, torch.Tensor]:
         """``window`` (B, A, 7, K, K) and ``action_mask`` (B, A, n_actions): the cell policy's input."""
@@ -637,7 +676,7 @@ class SearchCore:
     def state(self, pooled: Optional[torch.Tensor] = None) -> torch.Tensor:
         """(B, 7, G, G) the centralised critics' input (see :meth:`observe`)."""
         B, g = self.B, self.config.observation.global_size
-        pooled = self._pooled_maps() if pooled is None else pooled
+        pooled = self.pooled_maps() if pooled is None else pooled
         drones, humans = self._team_maps()
         open_mines = torch.zeros(B, self.HW + 1, device=self.device)
         open_cells = torch.where(self.mine_confirmed & ~self.mine_defused, self.mine_cell, torch.full_like(self.mine_cell, self.HW))
@@ -715,15 +754,6 @@ class SearchCore:
     def entropy(self) -> torch.Tensor:
         """(B,) total belief entropy in nats."""
         return bel.binary_entropy(self.belief[:, : self.HW]).sum(1)
-
-
-def _stack_channels(shared: torch.Tensor, own: torch.Tensor) -> torch.Tensor:
-    """cat([shared, own], dim=2) for an expanded ``shared``: one allocation, two broadcast copies."""
-    b, a, c, h, w = shared.shape
-    out = torch.empty(b, a, c + own.shape[2], h, w, dtype=shared.dtype, device=shared.device)
-    out[:, :, :c] = shared
-    out[:, :, c:] = own
-    return out
 
 
 def sample_legal_actions(mask: torch.Tensor, generator: torch.Generator) -> torch.Tensor:

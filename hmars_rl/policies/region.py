@@ -97,10 +97,19 @@ class RegionPolicy(nn.Module):
 def pool_by_world(pixel_logits: torch.Tensor, world: torch.Tensor, pools: torch.Tensor) -> torch.Tensor:
     """(N, R) region logits for samples from several maps: ``pools[world[n]] @ pixel_logits[n]``.
 
-    One matrix product per map present (no (N, R, G*G) gather).
+    One matrix product per map present (no (N, R, G*G) gather), on one slice of the samples
+    sorted by map. The sort is stable, so each product gets the rows that selecting the map's
+    samples by a mask gives, in their order: the same numbers, with fewer small operations.
     """
-    out = pixel_logits.new_zeros(pixel_logits.shape[0], pools.shape[1])
-    for w in torch.unique(world).tolist():
-        rows = torch.nonzero(world == w).reshape(-1)
-        out[rows] = pixel_logits[rows] @ pools[w].t()
-    return out
+    order = torch.argsort(world, stable=True)
+    maps, counts = torch.unique_consecutive(world[order], return_counts=True)
+    rows = pixel_logits[order]
+    parts, start = [], 0
+    for w, n in zip(maps.tolist(), counts.tolist()):
+        parts.append(rows[start : start + n] @ pools[w].t())
+        start += n
+    if not parts:
+        return pixel_logits.new_zeros(0, pools.shape[1])
+    back = torch.empty_like(order)
+    back[order] = torch.arange(len(order), device=order.device)
+    return torch.cat(parts)[back]

@@ -137,7 +137,7 @@ class Act:
     goal_logp: torch.Tensor  # (B, A)
     window: torch.Tensor  # (B, A, C, K, K)
     mask: torch.Tensor  # (B, A, n_actions)
-    images: Optional[torch.Tensor] = None  # (B, A, C, G, G) when any was due
+    images: Optional[torch.Tensor] = None  # (D, C, G, G) of the due agents, in torch.nonzero(due) order
 
 
 def sample(logits: torch.Tensor, generator: Optional[torch.Generator], temperature: float = 1.0,
@@ -182,23 +182,25 @@ class TeamController:
         self.shared_draws = policy.cfg.region_draws == "shared_by_humans"
 
     @torch.no_grad()
-    def act(self) -> Act:
+    def act(self, pooled: Optional[torch.Tensor] = None) -> Act:
+        """One step's choices; ``pooled``: the core's :meth:`~SearchCore.pooled_maps` of this state,
+        when the caller has them (a rollout computes them for the critics' state too)."""
         core, B = self.core, self.core.B
         due = self.options.due()
         goal = torch.full((B, core.A), -1, dtype=torch.long)
         goal_logp = torch.zeros(B, core.A)
         images = None
         if bool(due.any()):
-            glob, reg = core.observe_images()
-            images = torch.cat([glob, reg], 2)
+            due_b, due_a = torch.nonzero(due, as_tuple=True)
+            images = core.region_inputs(due_b, due_a, pooled)
             rmask = region_mask(core)
             for g, ids in self.slices.items():
-                b, a = torch.nonzero(due[:, ids], as_tuple=True)
-                if b.numel() == 0:
+                rows = torch.nonzero(torch.isin(due_a, ids)).reshape(-1)  # the group's, in nonzero(due) order
+                if rows.numel() == 0:
                     continue
-                a = ids[a]
+                b, a = due_b[rows], due_a[rows]
                 net = self.policy.groups[g].region
-                logits = pool_by_world(net.pixel_logits(images[b, a]), core.world_of_env[b], self.pools)
+                logits = pool_by_world(net.pixel_logits(images[rows]), core.world_of_env[b], self.pools)
                 shared = self.shared_draws and g == "humans"
                 uniform = torch.rand(B, generator=self.generator)[b] if shared else None  # one number per env
                 choice, lp = sample(masked_logits(logits, rmask[b]), self.generator, self.temperature, uniform)

@@ -93,11 +93,12 @@ def collect(ctl, steps: int, stats: dict) -> Rollout:
     keep: dict[str, list] = {k: [] for k in _PER_ENV}
     images, worlds, rmasks, episodes = [], [], [], []
     for _ in range(steps):
-        keep["state"].append(core.state())
-        act = ctl.act()
+        pooled = core.pooled_maps()  # shared by the critics' state and the region images
+        keep["state"].append(core.state(pooled))
+        act = ctl.act(pooled)
         if act.images is not None:
             b, a = torch.nonzero(act.due, as_tuple=True)
-            images.append((act.images[b, a].half(), b, a, len(keep["due"])))
+            images.append((act.images.half(), b, a, len(keep["due"])))
             worlds.append(core.world_of_env[b])
             rmasks.append(region_mask(core)[b])
         res = core.step(act.action)

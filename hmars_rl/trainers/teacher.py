@@ -70,10 +70,8 @@ def rollout(env_config: EnvConfig, map_offsets: list[int], n_envs: int, steps: i
         if t % region_every == 0:
             # Observed before this step's goals are written: a mate's goal channel shows the goals
             # held when the region is chosen, as the controller's images do.
-            glob, reg = core.observe_images()
-            valid = goals >= 0
-            b, a = torch.nonzero(valid, as_tuple=True)
-            region["images"].append(torch.cat([glob, reg], 2)[b, a].numpy().astype(np.float16))
+            b, a = torch.nonzero(goals >= 0, as_tuple=True)
+            region["images"].append(core.region_inputs(b, a).numpy().astype(np.float16))
             region["world"].append(core.world_of_env[b].numpy())
             region["target"].append(goals[b, a].numpy())
             region["agent"].append(a.numpy())

@@ -110,13 +110,15 @@ def posterior(p: Array, positive: Array, pd: float, pfa: float, limit: float | N
 
 
 def binary_entropy(p: Array) -> Array:
-    """Per-cell binary entropy in nats, with 0 log 0 = 0 (``xlogy`` is 0 at 0)."""
+    """Per-cell binary entropy in nats, with 0 log 0 = 0 (``xlogy`` and ``entr`` are 0 at 0)."""
     if _xp(p) is np:
         from scipy.special import xlogy
-    else:
-        from torch.special import xlogy
-    q = 1 - p
-    return -(xlogy(p, p) + xlogy(q, q))
+
+        q = 1 - p
+        return -(xlogy(p, p) + xlogy(q, q))
+    from torch.special import entr  # -x log x: the xlogy form's numbers bit for bit, and faster in torch
+
+    return entr(p) + entr(1 - p)
 
 
 def expected_entropy_reduction(p: Array, pd: float, pfa: float) -> Array:

@@ -1,0 +1,26 @@
+# A training run of seconds that passes through every phase (teacher data, cloning, a DAgger
+# round, the critic warm-up, MAPPO): train it with the code before and after a change meant to
+# keep the numbers, and compare with benchmarks/same_weights.py.
+env:
+  defuse:
+    mask_idle: true
+train:
+  name: bitcheck
+  train_maps: 3
+  threads: 1
+  teacher:
+    envs: 6
+    steps: 40
+    bc_epochs: 2
+    dagger_rounds: 1
+    dagger_epochs: 1
+    workers: 1
+  ppo:
+    iterations: 4
+    envs: 8
+    rollout_steps: 32
+    minibatch_size: 128
+    critic_warmup_iterations: 1
+    region_samples: 64
+  eval:
+    maps: 0
