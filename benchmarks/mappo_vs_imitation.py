@@ -84,12 +84,11 @@ def run_variant(imitation: str, work: Path, name: str, overrides: dict, iteratio
     every = eval_every if eval_every > 0 else max(1, iterations)
     cfg["train"] = {**cfg["train"], "name": name, "runs_dir": str(work), "checkpoint_every": every,
                     "keep_checkpoints": -(-iterations // every) + 1}
-    ppo = {k: v for k, v in overrides.items() if not k.startswith("train.")}
-    cfg["train"].update({k.removeprefix("train."): v for k, v in overrides.items() if k.startswith("train.")})
-    cfg["train"]["ppo"] = {**cfg["train"]["ppo"], **ppo, "iterations": iterations}
-    print(ppo_differences(name, cfg["train"]["ppo"]))
-    for key in (k for k in overrides if k.startswith("train.")):
-        print(f"{name}: {key}={overrides[key]}")
+    on_train = {k.removeprefix("train."): v for k, v in overrides.items() if k.startswith("train.")}
+    on_ppo = {k: v for k, v in overrides.items() if not k.startswith("train.")}
+    cfg["train"].update(on_train)
+    cfg["train"]["ppo"] = {**cfg["train"]["ppo"], **on_ppo, "iterations": iterations}
+    print(ppo_differences(name, cfg["train"]["ppo"]) + "".join(f"; train.{k}={v}" for k, v in on_train.items()))
     cfg["train"]["eval"] = {**cfg["train"]["eval"], "maps": 0}
     exp = from_dict(ExperimentConfig, cfg)  # validated: a bad override names its field
     start_from_imitation(imitation, work / name, cfg)

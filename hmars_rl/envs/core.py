@@ -520,10 +520,8 @@ class SearchCore:
     def _agent_maps(self, which: torch.Tensor) -> torch.Tensor:
         """(B, G, G) count of the agents selected by ``which`` (A,) on the pooled grid."""
         g = self.config.observation.global_size
-        gr = (self.pos[..., 0] * g) // self.H
-        gc = (self.pos[..., 1] * g) // self.W
         out = torch.zeros(self.B, g * g, device=self.device)
-        out.scatter_add_(1, gr * g + gc, which[None, :].float().expand(self.B, -1).contiguous())
+        out.scatter_add_(1, self._pixel_of(self.pos), which[None, :].float().expand(self.B, -1).contiguous())
         return out.view(self.B, g, g)
 
     def _region_slots(self, region: torch.Tensor) -> torch.Tensor:
@@ -624,7 +622,8 @@ class SearchCore:
         """``global`` (B, A, 5, G, G) and ``regional`` (B, A, 4, G, G): the region policy's input
         (views into one tensor of :meth:`region_inputs` for every agent)."""
         g = self.config.observation.global_size
-        b, a = torch.nonzero(torch.ones(self.B, self.A, dtype=torch.bool, device=self.device), as_tuple=True)
+        b = torch.arange(self.B, device=self.device).repeat_interleave(self.A)  # every (env, agent), row-major
+        a = torch.arange(self.A, device=self.device).repeat(self.B)
         images = self.region_inputs(b, a, pooled).view(self.B, self.A, -1, g, g)
         return images[:, :, : self.GLOBAL_CHANNELS], images[:, :, self.GLOBAL_CHANNELS :]
 
@@ -654,11 +653,14 @@ class SearchCore:
     def _agent_pixels(self, b: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """(D, G, G) one-hot pooled pixel of agent ``a[i]`` of environment ``b[i]`` (its ``self`` channel)."""
         g = self.config.observation.global_size
-        pos = self.pos[b, a]
-        pixel = ((pos[:, 0] * g) // self.H) * g + (pos[:, 1] * g) // self.W
         out = torch.zeros(len(b), g * g, device=self.device)
-        out.scatter_(1, pixel[:, None], 1.0)
+        out.scatter_(1, self._pixel_of(self.pos[b, a])[:, None], 1.0)
         return out.view(-1, g, g)
+
+    def _pixel_of(self, cells: torch.Tensor) -> torch.Tensor:
+        """Flat pooled pixel (row-major in G x G) of (..., 2) cells, as :meth:`_pool` pools them."""
+        g = self.config.observation.global_size
+        return ((cells[..., 0] * g) // self.H) * g + (cells[..., 1] * g) // self.W
 
     def _regional_maps(self, envs: torch.Tensor) -> torch.Tensor:
         """(E, 2, G, G) of environments ``envs``: each cell painted with its finest region's
