@@ -46,7 +46,22 @@ def main() -> None:
     def open_mines():
         return (core.mine_confirmed[0] & ~core.mine_defused[0]).tolist()
 
+    split = {"steps": 0, "run": 0, "longest": 0}
+
+    def count_split_wait():
+        """Both humans in defuse range of open mines, and of no common one: neither can advance."""
+        r2 = env.defuse.radius ** 2 + 1e-9
+        rr, cc = core.mine_cell[0] // core.W, core.mine_cell[0] % core.W
+        near = [set(torch.nonzero((core.mine_confirmed[0] & ~core.mine_defused[0])
+                                  & ((core.pos[0, h, 0] - rr) ** 2 + (core.pos[0, h, 1] - cc) ** 2 <= r2)).flatten().tolist())
+                for h in humans]
+        now = len(near) == 2 and bool(near[0]) and bool(near[1]) and not near[0] & near[1]
+        split["steps"] += now
+        split["run"] = split["run"] + 1 if now else 0
+        split["longest"] = max(split["longest"], split["run"])
+
     def on_step(view, decisions):
+        count_split_wait()
         rows.append({"t": int(view.t[0]), "humans": core.pos[0, humans].tolist(),
                      "goals": [decisions[view.agent_names[a]].target_region for a in humans],
                      "actions": [decisions[view.agent_names[a]].action for a in humans],
@@ -56,7 +71,8 @@ def main() -> None:
     log = run_episode(core, planner, seed=args.seed, max_steps=args.steps, on_step=on_step)
     for row in rows[:: args.every] if args.every else []:
         print(json.dumps(row))
-    print(json.dumps({**log.summary(), "checkpoint": args.checkpoint, "map": f"procedural+{args.map_offset}",
+    print(json.dumps({**log.summary(), "split_wait_steps": split["steps"], "split_wait_longest": split["longest"],
+                      "checkpoint": args.checkpoint, "map": f"procedural+{args.map_offset}",
                       "seed": args.seed}))
 
 

@@ -187,11 +187,15 @@ def test_cloning_with_the_symmetries_makes_both_levels_nearly_equivariant():
     core = SearchCore(env, make_worlds(env, 1), 1)
     pools = region_pools(core)
     gaps = {}
+    # Summed over two initialisations: one init alone ranged from 0.32 to 0.61 in the cell ratio.
     for augment in ((), ("cell", "region")):
-        torch.manual_seed(0)
-        policy = TeamPolicy(learner["spec"], learner["cfg"])
-        bc.clone(policy, data, pools, epochs=20, batch_size=32, lr=1e-3, seed=0, augment=augment)
-        gaps[augment] = equivariance_gaps(policy, data, core, pools)
+        per_init = []
+        for init in (0, 1):
+            torch.manual_seed(init)
+            policy = TeamPolicy(learner["spec"], learner["cfg"])
+            bc.clone(policy, data, pools, epochs=20, batch_size=32, lr=1e-3, seed=0, augment=augment)
+            per_init.append(equivariance_gaps(policy, data, core, pools))
+        gaps[augment] = tuple(map(sum, zip(*per_init)))
     (cell, region), (cell_aug, region_aug) = gaps[()], gaps[("cell", "region")]
     assert cell_aug < 0.6 * cell, gaps
     assert region_aug < 0.6 * region, gaps
