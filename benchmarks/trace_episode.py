@@ -50,12 +50,8 @@ def main() -> None:
 
     def count_split_wait():
         """Both humans in defuse range of open mines, and of no common one: neither can advance."""
-        r2 = env.defuse.radius ** 2 + 1e-9
-        rr, cc = core.mine_cell[0] // core.W, core.mine_cell[0] % core.W
-        near = [set(torch.nonzero((core.mine_confirmed[0] & ~core.mine_defused[0])
-                                  & ((core.pos[0, h, 0] - rr) ** 2 + (core.pos[0, h, 1] - cc) ** 2 <= r2)).flatten().tolist())
-                for h in humans]
-        now = len(near) == 2 and bool(near[0]) and bool(near[1]) and not near[0] & near[1]
+        near = core._defusable()[0, humans]  # (humans, mines)
+        now = len(humans) == 2 and bool(near[0].any()) and bool(near[1].any()) and not bool((near[0] & near[1]).any())
         split["steps"] += now
         split["run"] = split["run"] + 1 if now else 0
         split["longest"] = max(split["longest"], split["run"])

@@ -266,7 +266,7 @@ def test_observation_shapes_and_regional_mass(small_world):
     g, k = core.config.observation.global_size, core.window_size
     assert obs["global"].shape == (2, core.A, 5, g, g)
     assert obs["regional"].shape == (2, core.A, 4, g, g)
-    assert obs["window"].shape == (2, core.A, 8, k, k)
+    assert obs["window"].shape == (2, core.A, 7, k, k)
     assert obs["state"].shape == (2, 7, g, g)
     per_region = core.region_expected_targets()
     assert torch.allclose(per_region.sum(1), core.belief[:, : core.HW].sum(1), atol=1e-3)
@@ -451,76 +451,12 @@ def test_goal_progress_channel_points_down_the_distance_field(small_world):
                         assert got == pytest.approx(want, abs=1e-6)
 
 
-def test_team_mine_is_the_tabular_teachers(small_world):
-    """``SearchCore.team_mine`` picks the mine the tabular planners' ``team_mine`` picks, on random
-    positions with random confirmed and defused mines (ties included: agents stacked on a cell),
-    and none with single defusing or with no open mine."""
-    from hmars_rl.planning.mars import team_mine
-
-    core = make_core(short_config(start="random"), 16, worlds=[small_world])
-    gen = torch.Generator().manual_seed(0)
-    free = torch.from_numpy(np.argwhere(small_world.grid.free))
-    checked = 0
-    for trial in range(6):
-        core.reset(seed=trial)
-        core.pos.copy_(free[torch.randint(len(free), (core.B, core.A), generator=gen)])
-        core.pos[: 4, 3] = core.pos[: 4, 2]  # both humans on one cell: equal distances
-        core.mine_confirmed.copy_(torch.rand(core.mine_confirmed.shape, generator=gen) < 0.5)
-        core.mine_defused.copy_(core.mine_confirmed & (torch.rand(core.mine_confirmed.shape, generator=gen) < 0.3))
-        got = core.team_mine()
-        for b in range(core.B):
-            want = team_mine(planner_view(core, b), core.config)
-            assert got[b].item() == (-1 if want is None else want[0] * core.W + want[1])
-            checked += want is not None
-    assert checked > 50
-    core.mine_confirmed.zero_()
-    assert (core.team_mine() == -1).all()
-    single = make_core(short_config(defuse=dataclasses.replace(EnvConfig().defuse, mode="single")), 2, worlds=[small_world])
-    single.reset(seed=0)
-    single.mine_confirmed.fill_(True)
-    assert (single.team_mine() == -1).all()
-
-
-def test_team_mine_progress_channel_points_defusers_to_the_team_mine(small_world):
-    """The window's channel 7 is (d(agent) - d(cell)) / r toward the team mine by walking distance
-    (-1 where blocked or off the map) for the agents that can defuse, a BFS reference; 0 for the
-    drones and while no mine is confirmed."""
-    from hmars_rl.world.paths import distance_field
-
-    core = make_core(short_config(start="random"), 3, worlds=[small_world])
-    core.reset(seed=5)
-    assert core.WINDOW_LAYOUT[7] == "team_mine_progress" and core.WINDOW_CHANNELS == 8
-    assert float(core.observe_windows()[0][..., 7, :, :].abs().max()) == 0.0  # nothing confirmed yet
-    core.mine_confirmed[:, :3] = True
-    win = core.observe_windows()[0][:, :, 7]
-    mine = core.team_mine()
-    grid, r = small_world.grid, core.config.observation.window_radius
-    checked = 0
-    for b in range(3):
-        m = divmod(int(mine[b]), core.W)
-        d = distance_field(grid, int(grid.cell_index[m]))
-        for a in range(core.A):
-            if not core.can_defuse[a]:
-                assert float(win[b, a].abs().max()) == 0.0
-                continue
-            p = core.pos[b, a].tolist()
-            here = d[grid.cell_index[p[0], p[1]]]
-            for dr in range(-r, r + 1):
-                for dc in range(-r, r + 1):
-                    rr, cc = p[0] + dr, p[1] + dc
-                    on = 0 <= rr < core.H and 0 <= cc < core.W and grid.free[rr, cc]
-                    want = np.clip((here - d[grid.cell_index[rr, cc]]) / r, -1, 1) if on else -1.0
-                    assert float(win[b, a, dr + r, dc + r]) == pytest.approx(want, abs=1e-6)
-                    checked += want == -1.0
-    assert checked > 0  # blocked cells were among them
-
-
 def test_mate_progress_channel_points_to_the_nearest_group_mate(small_world):
     """The window's channel 6 is (e(agent) - e(cell)) / r toward the nearest other agent of the
     agent's group (straight-line e, ties to the lower index), a loop reference; 0 without a mate."""
     core = make_core(short_config(start="random"), 3, worlds=[small_world])
     core.reset(seed=5)
-    assert core.WINDOW_LAYOUT[6] == "mate_progress"
+    assert core.WINDOW_LAYOUT[6] == "mate_progress" and core.WINDOW_CHANNELS == 7
     win = core.observe_windows()[0][:, :, 6]
     r = core.config.observation.window_radius
     groups = core.agent_group

@@ -220,13 +220,7 @@ def sim_state(core: SearchCore) -> dict[str, np.ndarray]:
     """Environment 0 of ``core`` as the reference client's ``sim``."""
     return {"belief": core.grid_view(core.belief)[0].numpy(), "free": core.grid_view(core.free)[0].numpy(),
             "searched": core.grid_view(core.searched)[0].numpy(), "pos": core.pos[0].numpy(),
-            "action_mask": core.action_mask()[0].numpy(), "open_mines": open_mines(core)}
-
-
-def open_mines(core: SearchCore) -> np.ndarray:
-    """(K, 2) cells of environment 0's confirmed open mines, in placement order."""
-    cells = core.mine_cell[0][core.mine_confirmed[0] & ~core.mine_defused[0]].numpy()
-    return np.stack([cells // core.W, cells % core.W], 1)
+            "action_mask": core.action_mask()[0].numpy()}
 
 
 def test_reference_client_plays_like_the_torch_controller(exported):
@@ -237,7 +231,6 @@ def test_reference_client_plays_like_the_torch_controller(exported):
     team = ref["Team"](exported.folder, world.grid.name)
     core = SearchCore(env, [world], 1)
     core.reset(seed=3)
-    core.mine_confirmed[0, 1:4] = True  # a team mine from the start: window channel 7 is not blank
     ctl = TeamController(policy, core, greedy=True)
     g, r = env.observation.global_size, env.observation.window_radius
     timeouts = 0
@@ -251,13 +244,9 @@ def test_reference_client_plays_like_the_torch_controller(exported):
         act = ctl.act()
         np.testing.assert_array_equal(team.goal, ctl.options.goal[0].numpy())
         np.testing.assert_array_equal(actions, act.action[0].numpy())
-        mine = ref["team_mine"](sim, team.defusers, team.need)
-        far = ref["walking_distance"](sim["free"], tuple(mine), team.manifest["connectivity"])
         for a in range(core.A):
-            np.testing.assert_allclose(ref["window"](sim, team.arrays, a, team.goal[a], r, env.drones.count,
-                                                     far if a in team.defusers else None),
+            np.testing.assert_allclose(ref["window"](sim, team.arrays, a, team.goal[a], r, env.drones.count),
                                        act.window[0, a].numpy(), atol=1e-6)
-        assert mine is not None and np.abs(act.window[0, team.defusers, 7].numpy()).max() > 0
         core.step(act.action)
     assert timeouts > 0  # the options were renewed on timeout at least once
     sampled = team.act(sim_state(core), np.random.default_rng(0))

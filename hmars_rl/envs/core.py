@@ -12,7 +12,6 @@ The PettingZoo, TorchRL and planner faces (``pettingzoo_env``, ``torchrl_env``, 
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import math
 from typing import Optional, Sequence
@@ -25,8 +24,6 @@ from hmars_rl.envs.config import EnvConfig, GroupConfig
 from hmars_rl.errors import ConfigError
 from hmars_rl.world import World
 from hmars_rl.world import belief as bel
-from hmars_rl.world.defusal import team_mine_choice
-from hmars_rl.world.paths import distance_field
 from hmars_rl.world.grid import MOVES, n_moves, step_is_legal
 
 GROUPS = ("drones", "humans")
@@ -135,7 +132,7 @@ class SearchCore:
                     "region_expected_mines", "region_information", "mates_goals", "self")
     #: The channels of the cell policy's window (see :meth:`observe`); saved with checkpoints too.
     WINDOW_LAYOUT = ("belief", "blocked", "searched", "teammates", "goal_region", "goal_progress",
-                     "mate_progress", "team_mine_progress")
+                     "mate_progress")
     #: Channels of each observation (see :meth:`observe`); the faces' specs read these.
     GLOBAL_CHANNELS, REGIONAL_CHANNELS, WINDOW_CHANNELS, STATE_CHANNELS = 5, 4, len(WINDOW_LAYOUT), 7
 
@@ -215,10 +212,6 @@ class SearchCore:
                    if c.confirm_radius > 0 and self.group_count[g] > 0}
         self.confirming = _Readings(self, confirm, with_sight=True) if confirm else None
         self._goal_dist: Optional[torch.Tensor] = None
-        # Walking distances to confirmed mines, keyed (world, cell): pure functions of the map, so
-        # nothing to save or reset; bounded to about 64 MB (at least two fields per environment).
-        self._mine_fields: "collections.OrderedDict[tuple[int, int], torch.Tensor]" = collections.OrderedDict()
-        self._mine_fields_cap = max(2 * self.B, (1 << 24) // (self.HW + 1))
         self._region_images: Optional[torch.Tensor] = None
 
     def goal_distance_table(self) -> torch.Tensor:
@@ -604,10 +597,9 @@ class SearchCore:
         - ``regional`` (B, A, 4, G, G): expected mines of each cell's region, the drones' expected
           information of each cell's region (:meth:`region_information`), the goals of the agent's
           group mates (:meth:`mates_goals`), self
-        - ``window`` (B, A, 8, K, K): belief, obstacles/off-map, searched, teammates, goal region,
+        - ``window`` (B, A, 7, K, K): belief, obstacles/off-map, searched, teammates, goal region,
           progress toward the goal region (:meth:`_goal_progress`), progress toward the nearest
-          group mate (:meth:`_mate_progress`), progress toward the team's mine
-          (:meth:`_team_mine_progress`)
+          group mate (:meth:`_mate_progress`)
         - ``action_mask`` (B, A, n_actions) bool
         - ``state`` (B, 7, G, G): belief, obstacles, drones, humans, confirmed open mines,
           searched, time left
@@ -680,7 +672,7 @@ class SearchCore:
         return self._pool(painted[:, :, : self.HW].reshape(len(envs), 2, self.H, self.W))
 
     def observe_windows(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """``window`` (B, A, 8, K, K) and ``action_mask`` (B, A, n_actions): the cell policy's input."""
+        """``window`` (B, A, 7, K, K) and ``action_mask`` (B, A, n_actions): the cell policy's input."""
         return self._windows(), self.action_mask()
 
     def state(self, pooled: Optional[torch.Tensor] = None) -> torch.Tensor:
@@ -713,7 +705,6 @@ class SearchCore:
             goal.float(),
             self._goal_progress(flat),
             self._mate_progress(cells),
-            self._team_mine_progress(flat),
         ]
         return torch.stack(chans, 2).view(B, A, len(chans), k, k)
 
@@ -724,21 +715,17 @@ class SearchCore:
         The goal-region channel alone is blank while the goal lies outside the window; this
         one points the way (a distance field's gradient), so the cell policy can travel.
         """
+        r = float(max(1, self.config.observation.window_radius))
         has_goal = self.goal_region >= 0
         row = torch.where(has_goal, self.world_of_env[:, None] * self.max_regions + self.goal_region,
                           torch.full_like(self.goal_region, len(self.worlds) * self.max_regions))
         dist = self.goal_distance_table()[row[..., None], flat]  # (B, A, K*K)
-        return torch.where(has_goal[..., None], self._distance_progress(dist), torch.zeros_like(dist))
-
-    def _distance_progress(self, dist: torch.Tensor) -> torch.Tensor:
-        """(B, A, K*K) ``(d(agent) - d(cell)) / window_radius`` clipped to [-1, 1] from the path
-        distances ``dist`` of the window's cells (centre: the agent's); -1 where ``dist`` is inf."""
-        r = float(max(1, self.config.observation.window_radius))
         here = dist[..., self.window_offsets.shape[0] // 2]
         # A flyer over a building has no distance of its own: measure from the window's best cell.
         ref = torch.where(torch.isfinite(here), here, dist.amin(-1))
         progress = ((ref[..., None] - dist) / r).clamp(-1.0, 1.0)
-        return torch.where(torch.isfinite(dist), progress, torch.full_like(progress, -1.0))
+        progress = torch.where(torch.isfinite(dist), progress, torch.full_like(progress, -1.0))
+        return torch.where(has_goal[..., None], progress, torch.zeros_like(progress))
 
     def _mate_progress(self, cells: torch.Tensor) -> torch.Tensor:
         """(B, A, K*K) how much nearer the agent's nearest group mate each window cell is than the
@@ -748,79 +735,17 @@ class SearchCore:
         dyadic defusing two humans then each held the defuse action at a mine of its own for
         the rest of the episode (docs/BENCHMARKS.md). This channel points the way to the partner.
         """
+        r = float(max(1, self.config.observation.window_radius))
         pos = self.pos.float()
         d2 = ((pos[:, :, None] - pos[:, None]) ** 2).sum(-1)  # (B, A, A)
         d2 = torch.where(self.mates > 0, d2, torch.full_like(d2, math.inf))
         nearest = d2.argmin(-1)  # ties: the lower index
         mate = torch.gather(pos, 1, nearest[..., None].expand(-1, -1, 2))  # (B, A, 2)
-        has_mate = (self.mates.sum(1) > 0)[None].expand(self.B, -1)
-        return self._progress_toward(cells, mate, has_mate)
-
-    def team_mine(self) -> torch.Tensor:
-        """(B,) flat cell of the team's mine under team defusing (``defuse.team_size > 1``), -1
-        when there is none: the confirmed open mine whose ``team_size``-th nearest defuser is
-        nearest (:func:`~hmars_rl.world.defusal.team_mine_choice`, the tabular planners' rule)."""
-        need = self.config.defuse.team_size
-        if need <= 1:
-            return torch.full((self.B,), -1, dtype=torch.long, device=self.device)
-        open_mine = self.mine_confirmed & ~self.mine_defused
-        d2 = self._mine_dist2()[:, self.can_defuse].float()  # (B, D, M), exact for integer cells
-        d2 = torch.where(open_mine[:, None, :], d2, torch.full_like(d2, math.inf))
-        k = team_mine_choice(d2, need)
-        cell = torch.gather(self.mine_cell, 1, k.clamp_min(0)[:, None])[:, 0]
-        return torch.where(k >= 0, cell, torch.full_like(cell, -1))
-
-    def _team_mine_progress(self, flat: torch.Tensor) -> torch.Tensor:
-        """(B, A, K*K) how much nearer the team's mine (:meth:`team_mine`) each window cell is than
-        the agent, in window radii, by walking distance (as the goal progress: -1 where blocked),
-        clipped to [-1, 1]; 0 for agents that cannot defuse and while there is no team mine.
-
-        With two humans each waiting at a different confirmed mine, neither window told which
-        mine the pair should meet at, and both waited for the rest of the episode
-        (docs/BENCHMARKS.md); the teacher sends both to this mine. Straight-line progress led a
-        human behind a building into a dead end, hence walking distances.
-        """
-        mine = self.team_mine()
-        valid = (mine >= 0)[:, None] & self.can_defuse[None, :]
-        if not bool(valid.any()):
-            return torch.zeros(flat.shape, device=self.device)
-        dist = torch.gather(self._mine_distances(mine), 1, flat.reshape(self.B, -1)).view(flat.shape)
-        return torch.where(valid[..., None], self._distance_progress(dist), torch.zeros_like(dist))
-
-    def _mine_distances(self, mine: torch.Tensor) -> torch.Tensor:
-        """(B, HW + 1) walking distance (the map's free cells and connectivity) from each
-        environment's flat cell ``mine[b]`` to every cell; inf on obstacles, the dummy slot, and in
-        the rows of environments with ``mine[b] < 0``. One BFS per (map, cell), cached."""
-        rows = []
-        blank = None
-        for b, cell in enumerate(mine.tolist()):
-            if cell < 0:
-                blank = torch.full((self.HW + 1,), math.inf, device=self.device) if blank is None else blank
-                rows.append(blank)
-                continue
-            key = (int(self.world_of_env[b]), cell)
-            field = self._mine_fields.get(key)
-            if field is None:
-                grid = self.worlds[key[0]].grid
-                table = np.full(self.HW + 1, np.inf, dtype=np.float32)
-                table[grid.cells[:, 0] * self.W + grid.cells[:, 1]] = distance_field(
-                    grid, int(grid.cell_index[cell // self.W, cell % self.W]))
-                field = self._mine_fields[key] = torch.from_numpy(table).to(self.device)
-                if len(self._mine_fields) > self._mine_fields_cap:
-                    self._mine_fields.popitem(last=False)
-            else:
-                self._mine_fields.move_to_end(key)
-            rows.append(field)
-        return torch.stack(rows)
-
-    def _progress_toward(self, cells: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-        """(B, A, K*K) ``(e(agent) - e(cell)) / window_radius`` clipped to [-1, 1], ``e`` the
-        straight-line distance to agent a's ``target`` (B, A, 2) cell; 0 where ``valid`` (B, A) is false."""
-        r = float(max(1, self.config.observation.window_radius))
-        here = torch.sqrt(((self.pos.float() - target) ** 2).sum(-1))[..., None]  # (B, A, 1)
-        there = torch.sqrt(((cells.float() - target[:, :, None]) ** 2).sum(-1))  # (B, A, K*K)
+        here = torch.sqrt(torch.gather(d2, 2, nearest[..., None]))  # (B, A, 1)
+        there = torch.sqrt(((cells.float() - mate[:, :, None]) ** 2).sum(-1))  # (B, A, K*K)
         progress = ((here - there) / r).clamp(-1.0, 1.0)
-        return torch.where(valid[..., None], progress, torch.zeros_like(progress))
+        has_mate = self.mates.sum(1) > 0
+        return torch.where(has_mate[None, :, None], progress, torch.zeros_like(progress))
 
     # ------------------------------------------------------------------ read-outs
 

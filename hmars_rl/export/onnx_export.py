@@ -39,8 +39,7 @@ from hmars_rl.world.grid import MOVE_NAMES, MOVES, n_moves
 #: Bump when a tensor, a channel or a manifest field changes meaning.
 # 2: regional channels 6-7 are region_information and mates_goals (were entropy, obstacles);
 # 3: the window's channel 6, mate_progress, and options.region_draws
-# 4: the window's channel 7, team_mine_progress
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 3
 #: Default opset: the newest one Unity Sentis reads (7-15); ONNX Runtime and Unreal NNE read it too.
 OPSET = 15
 #: The model property that holds the manifest (as JSON, less ``maps``).
@@ -76,11 +75,6 @@ WINDOW_CHANNELS = (
     ("mate_progress", [-1.0, 1.0], "(e(agent) - e(cell)) / window_radius clipped to [-1, 1], e: straight-line "
      "distance in cells to the nearest other agent of the agent's group (ties: the lower agent index); 0 "
      "everywhere when the group has no other agent"),
-    ("team_mine_progress", [-1.0, 1.0], "(e(agent) - e(cell)) / window_radius clipped to [-1, 1], e: straight-line "
-     "distance in cells to the team's mine; 0 everywhere for agents that cannot defuse, with single defusing "
-     "(defuse.team_size 1) and while there is no team mine. The team's mine: among the confirmed, not yet "
-     "defused mines, the one whose team_size-th nearest defuser (squared Euclidean distance in cells) is "
-     "nearest; ties: the lower mine index (mines in the order they were placed)"),
 )
 OPTION_RULES = {
     "decide_when": [

@@ -64,7 +64,6 @@ import math
 from typing import Any, Optional
 
 import numpy as np
-import torch
 
 from hmars_rl.envs.config import EnvConfig, GroupConfig
 from hmars_rl.envs.view import PlannerView
@@ -75,7 +74,6 @@ from hmars_rl.planning.rewards import group_reward
 from hmars_rl.planning.valueiter import greedy_path, neighbour_table, value_iteration
 from hmars_rl.world import World
 from hmars_rl.world import belief as bel
-from hmars_rl.world.defusal import team_mine_choice
 from hmars_rl.world.paths import distance_field, shortest_path
 
 _SQRT2 = math.sqrt(2.0)
@@ -185,19 +183,20 @@ def team_mine(view: PlannerView, env_config: EnvConfig) -> Optional[tuple[int, i
 
     ``None`` for single defusing, with fewer defusers than the team needs, or no open mine.
     Otherwise the mine whose ``team_size``-th nearest defuser (Euclidean) is nearest: the one
-    the team can gather at first (a mine with the team already on it scores its distance);
-    :func:`~hmars_rl.world.defusal.team_mine_choice`, which the simulator's ``team_mine_progress``
-    window channel shares.
+    the team can gather at first (a mine with the team already on it scores its distance).
     """
     need = env_config.defuse.team_size
     if need <= 1:
         return None
     mines = view.confirmed_open_mines
     who = [a for a, g in enumerate(view.agent_groups) if group_config(env_config, g).can_defuse]
+    if len(mines) == 0 or len(who) < need:
+        return None
     pos = view.positions[who].astype(np.float64)
-    d2 = ((pos[:, None, :] - mines[None, :, :]) ** 2).sum(-1)  # (defusers, mines)
-    k = int(team_mine_choice(torch.from_numpy(d2), need))
-    return None if k < 0 else (int(mines[k, 0]), int(mines[k, 1]))
+    d = np.sqrt(((pos[:, None, :] - mines[None, :, :]) ** 2).sum(-1))  # (defusers, mines)
+    score = np.sort(d, axis=0)[need - 1]
+    k = int(np.argmin(score))
+    return int(mines[k, 0]), int(mines[k, 1])
 
 
 def prepare_claims(view: PlannerView, env_config: EnvConfig, discount: float) -> tuple[Claims, Optional[tuple[int, int]], list]:
