@@ -16,6 +16,10 @@ backward is counted as twice its forward, for the input and the weight gradients
 2048 x 2048 matrix product measures the machine's best rate at the same thread count. The
 ceiling is the env-steps/s of an iteration that did nothing but that arithmetic at that rate.
 
+``--autocast-update`` runs each update under ``torch.autocast("cpu", torch.bfloat16)``: convolutions
+and matrix products in bfloat16 (this machine's CPU has AMX-BF16). It measures speed only: the
+training code does not use it, and whether a team trained so learns as well is not measured here.
+
 ``--envs 32 64 128`` times each layout at each number of environments per rollout
 (``train.ppo.envs``; by default the config's): the rollout's networks see larger batches and the
 region update's sample cap (``ppo.region_samples``) is shared by more env-steps.
@@ -56,6 +60,14 @@ def count_flops(trainer, iteration: int) -> dict:
     return {"rollout_gflop": rollout, "update_gflop": gflop(prof, backward=True)}
 
 
+def bfloat16_update(update):
+    """``update`` run under CPU bfloat16 autocast."""
+    def run(*args, **kwargs):
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            return update(*args, **kwargs)
+    return run
+
+
 def matmul_gflops(side: int = 2048, repeats: int = 10) -> float:
     """The median rate of a float32 ``side x side`` matrix product, GFLOP/s."""
     gen = torch.Generator().manual_seed(0)
@@ -76,6 +88,8 @@ def main() -> None:
     ap.add_argument("--layouts", nargs="+", default=["direct:1:sync"], help="backend:collectors:sync|async")
     ap.add_argument("--json", default=None)
     ap.add_argument("--flops", action="store_true", help="also count the arithmetic of an iteration (direct layouts)")
+    ap.add_argument("--autocast-update", action="store_true",
+                    help="run each update under bfloat16 autocast (a speed probe; see the module docstring)")
     ap.add_argument("--envs", type=int, nargs="+", default=None,
                     help="environments per rollout to time each layout at (default: the config's train.ppo.envs)")
     args = ap.parse_args()
@@ -106,6 +120,8 @@ def main() -> None:
         col = Collectors(CollectorConfig(backend=backend, num_collectors=n, sync=sync), exp.env, exp.train.train_maps,
                          policy, core, ppo.rollout_steps, 0)
         trainer = MAPPOTrainer(policy, core, ppo, 0, col)
+        if args.autocast_update:
+            trainer.update = bfloat16_update(trainer.update)
         logs: dict = {}
         sps, roll, upd = [], [], []
         flops: dict = {}
@@ -127,7 +143,8 @@ def main() -> None:
             flops.update(matmul_gflops=peak, achieved_update_gflops=flops["update_gflop"] / statistics.median(upd),
                          sps_ceiling=frames / ((flops["rollout_gflop"] + flops["update_gflop"]) / peak))
         rows.append({"layout": layout, "backend": backend, "collectors": n, "sync": sync, "envs": ppo.envs,
-                     "rollout_steps": ppo.rollout_steps, "epochs": ppo.epochs, "env_steps_per_iteration": frames,
+                     "rollout_steps": ppo.rollout_steps, "epochs": ppo.epochs,
+                     "autocast_update": args.autocast_update, "env_steps_per_iteration": frames,
                      "sps_median": statistics.median(sps), "rollout_wait_s_median": statistics.median(roll),
                      "update_s_median": statistics.median(upd), "iterations_timed": len(sps), **flops})
         print(json.dumps(rows[-1]), flush=True)
