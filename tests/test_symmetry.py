@@ -187,7 +187,7 @@ def test_cloning_with_the_symmetries_makes_both_levels_nearly_equivariant():
     core = SearchCore(env, make_worlds(env, 1), 1)
     pools = region_pools(core)
     gaps = {}
-    # Summed over two initialisations: one alone gave cell ratios of 0.32-0.61 (seeds 0-3, docs/BENCHMARKS.md).
+    # Summed over two initialisations: the margin of one depends on it (docs/BENCHMARKS.md, the team's mine).
     for augment in ((), ("cell", "region")):
         per_init = []
         for init in (0, 1):
