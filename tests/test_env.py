@@ -266,7 +266,7 @@ def test_observation_shapes_and_regional_mass(small_world):
     g, k = core.config.observation.global_size, core.window_size
     assert obs["global"].shape == (2, core.A, 5, g, g)
     assert obs["regional"].shape == (2, core.A, 4, g, g)
-    assert obs["window"].shape == (2, core.A, 10, k, k)
+    assert obs["window"].shape == (2, core.A, 7, k, k)
     assert obs["state"].shape == (2, 7, g, g)
     per_region = core.region_expected_targets()
     assert torch.allclose(per_region.sum(1), core.belief[:, : core.HW].sum(1), atol=1e-3)
@@ -456,7 +456,7 @@ def test_mate_progress_channel_points_to_the_nearest_group_mate(small_world):
     agent's group (straight-line e, ties to the lower index), a loop reference; 0 without a mate."""
     core = make_core(short_config(start="random"), 3, worlds=[small_world])
     core.reset(seed=5)
-    assert core.WINDOW_LAYOUT[6] == "mate_progress"
+    assert core.WINDOW_LAYOUT[6] == "mate_progress" and core.WINDOW_CHANNELS == 7
     win = core.observe_windows()[0][:, :, 6]
     r = core.config.observation.window_radius
     groups = core.agent_group
@@ -478,38 +478,6 @@ def test_mate_progress_channel_points_to_the_nearest_group_mate(small_world):
     assert float(solo.observe_windows()[0][0, drone, 6].abs().max()) == 0.0  # no mate: blank
     human = solo.agent_group.index("humans")  # the two humans start on one cell: every other cell is farther
     assert float(solo.observe_windows()[0][0, human, 6].max()) == 0.0 > float(solo.observe_windows()[0][0, human, 6].min())
-
-
-def test_coarse_channels_are_block_means_around_every_third_cell(small_world):
-    """Window channels 7-9, against a loop over each 3 x 3 block of a 20 x 33 map (blocks off the
-    map's edge included): mean belief, blocked fraction (off the map is blocked), goal-region
-    fraction; the goal channel is 0 without a goal."""
-    core = make_core(short_config(start="random"), 3, worlds=[small_world])
-    core.reset(seed=7)
-    run(core, 5, seed=7)  # some sensing, so the belief is not the prior alone
-    core.goal_region[0, 0] = -1
-    core.goal_region[1:, :] = torch.randint(0, int(core.world_n_regions[0]), (2, core.A),
-                                            generator=torch.Generator().manual_seed(0))
-    assert core.WINDOW_LAYOUT[7:] == ("coarse_belief", "coarse_blocked", "coarse_goal_region")
-    win = core.observe_windows()[0]
-    assert win.shape[2] == core.WINDOW_CHANNELS == 10
-    r, s, grid = core.config.observation.window_radius, core.COARSE_BLOCK, small_world.grid
-    region = core.region[0, : core.HW].view(core.H, core.W).numpy()
-    belief = core.belief[:, : core.HW].view(core.B, core.H, core.W).numpy()
-    for b in range(core.B):
-        for a in range(core.A):
-            row, col = core.pos[b, a].tolist()
-            goal = int(core.goal_region[b, a])
-            for i in range(-r, r + 1):
-                for j in range(-r, r + 1):
-                    cells = [(row + s * i + u, col + s * j + v) for u in (-1, 0, 1) for v in (-1, 0, 1)]
-                    inside = [(y, x) for y, x in cells if 0 <= y < core.H and 0 <= x < core.W]
-                    want_belief = sum(belief[b, y, x] for y, x in inside) / 9
-                    want_blocked = sum(not grid.free[y, x] for y, x in inside) / 9 + (9 - len(inside)) / 9
-                    want_goal = sum(goal >= 0 and grid.free[y, x] and region[y, x] == goal for y, x in inside) / 9
-                    got = win[b, a, 7:, i + r, j + r].tolist()
-                    assert got == pytest.approx([want_belief, want_blocked, want_goal], abs=1e-6)
-    assert float(win[0, 0, 9].abs().max()) == 0.0
 
 
 @pytest.mark.parametrize("kh, kw", [(1, 1), (2, 2), (2, 3), (4, 4), (8, 8)])

@@ -245,8 +245,7 @@ def test_reference_client_plays_like_the_torch_controller(exported):
         np.testing.assert_array_equal(team.goal, ctl.options.goal[0].numpy())
         np.testing.assert_array_equal(actions, act.action[0].numpy())
         for a in range(core.A):
-            np.testing.assert_allclose(ref["window"](sim, team.arrays, a, team.goal[a], r, env.drones.count,
-                                                     team.manifest["sizes"]["coarse_block"]),
+            np.testing.assert_allclose(ref["window"](sim, team.arrays, a, team.goal[a], r, env.drones.count),
                                        act.window[0, a].numpy(), atol=1e-6)
         core.step(act.action)
     assert timeouts > 0  # the options were renewed on timeout at least once

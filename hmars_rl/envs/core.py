@@ -132,9 +132,7 @@ class SearchCore:
                     "region_expected_mines", "region_information", "mates_goals", "self")
     #: The channels of the cell policy's window (see :meth:`observe`); saved with checkpoints too.
     WINDOW_LAYOUT = ("belief", "blocked", "searched", "teammates", "goal_region", "goal_progress",
-                     "mate_progress", "coarse_belief", "coarse_blocked", "coarse_goal_region")
-    #: Side, in cells, of the blocks of the window's coarse channels (see :meth:`_coarse_windows`).
-    COARSE_BLOCK = 3
+                     "mate_progress")
     #: Channels of each observation (see :meth:`observe`); the faces' specs read these.
     GLOBAL_CHANNELS, REGIONAL_CHANNELS, WINDOW_CHANNELS, STATE_CHANNELS = 5, 4, len(WINDOW_LAYOUT), 7
 
@@ -185,12 +183,6 @@ class SearchCore:
         r = self.config.observation.window_radius
         dr, dc = torch.meshgrid(torch.arange(-r, r + 1, device=dev), torch.arange(-r, r + 1, device=dev), indexing="ij")
         self.window_offsets = torch.stack([dr.reshape(-1), dc.reshape(-1)], 1)
-        # The coarse channels read block sums from a canvas: the map with a margin wide enough
-        # that every block of every window lies inside it, so no lookup needs a border case.
-        self.canvas_pad = self.COARSE_BLOCK * r + self.COARSE_BLOCK // 2
-        self.canvas_w = self.W + 2 * self.canvas_pad
-        self.canvas_cells = (self.H + 2 * self.canvas_pad) * self.canvas_w
-        self.coarse_offsets = self.COARSE_BLOCK * (self.window_offsets[:, 0] * self.canvas_w + self.window_offsets[:, 1])
         free, region, nreg, moves = [], [], [], []
         rows, cols = np.divmod(np.arange(self.HW), self.W)
         open_sky = np.ones((self.H, self.W), dtype=bool)
@@ -211,8 +203,6 @@ class SearchCore:
         self.world_region = torch.stack(region).to(dev)
         self.world_n_regions = torch.tensor(nreg, device=dev)
         self.world_moves = torch.stack(moves).to(dev)  # (n_worlds, 2, HW, n_moves)
-        free_images = self.world_free[:, : self.HW].float().view(-1, 1, self.H, self.W)
-        self.world_coarse_blocked = (1 - self._block_sums(free_images) / self.COARSE_BLOCK ** 2).reshape(-1)
         self.max_regions = int(max(nreg))
         # Cells per finest region of each world (padding regions count 1, they hold nothing).
         self.world_region_size = torch.stack([
@@ -222,7 +212,6 @@ class SearchCore:
                    if c.confirm_radius > 0 and self.group_count[g] > 0}
         self.confirming = _Readings(self, confirm, with_sight=True) if confirm else None
         self._goal_dist: Optional[torch.Tensor] = None
-        self._coarse_goal: Optional[torch.Tensor] = None
         self._region_images: Optional[torch.Tensor] = None
 
     def goal_distance_table(self) -> torch.Tensor:
@@ -241,28 +230,6 @@ class SearchCore:
                 table[rows[:, None], flat[None, :]] = w.region_distances
             self._goal_dist = torch.from_numpy(table).to(self.device)
         return self._goal_dist
-
-    def _block_sums(self, images: torch.Tensor) -> torch.Tensor:
-        """(N, C, H, W) -> (N, C, H + 2P, W + 2P) sums over the COARSE_BLOCK-sided block centred
-        on each cell of the canvas (P = :attr:`canvas_pad`); cells off the map add 0."""
-        s = self.COARSE_BLOCK
-        padded = F.pad(images, (self.canvas_pad + s // 2,) * 4)
-        return F.avg_pool2d(padded, s, stride=1, divisor_override=1)
-
-    def coarse_goal_table(self) -> torch.Tensor:
-        """(n_worlds * max_regions + 1, canvas cells) uint8: how many cells of each finest region
-        lie in the block centred on each canvas cell. Row ``world * max_regions + region``; the
-        last row (no goal) and padding regions are 0. Built on first use."""
-        if self._coarse_goal is None:
-            ids = torch.arange(self.max_regions, device=self.device)
-            rows = []
-            for wi in range(len(self.worlds)):
-                regions = self.world_region[wi, : self.HW].view(1, 1, self.H, self.W)
-                onehot = (regions == ids.view(-1, 1, 1, 1)).float()  # (R, 1, H, W)
-                rows.append(self._block_sums(onehot).to(torch.uint8).view(self.max_regions, -1))
-            rows.append(torch.zeros(1, self.canvas_cells, dtype=torch.uint8, device=self.device))
-            self._coarse_goal = torch.cat(rows)
-        return self._coarse_goal
 
     def _alloc_state(self) -> None:
         B, A, M, dev = self.B, self.A, self.config.targets.n_targets, self.device
@@ -630,10 +597,9 @@ class SearchCore:
         - ``regional`` (B, A, 4, G, G): expected mines of each cell's region, the drones' expected
           information of each cell's region (:meth:`region_information`), the goals of the agent's
           group mates (:meth:`mates_goals`), self
-        - ``window`` (B, A, 10, K, K): belief, obstacles/off-map, searched, teammates, goal region,
+        - ``window`` (B, A, 7, K, K): belief, obstacles/off-map, searched, teammates, goal region,
           progress toward the goal region (:meth:`_goal_progress`), progress toward the nearest
-          group mate (:meth:`_mate_progress`), then over blocks of 3 x 3 cells, 3 times as wide
-          (:meth:`_coarse_windows`): mean belief, blocked fraction, goal-region fraction
+          group mate (:meth:`_mate_progress`)
         - ``action_mask`` (B, A, n_actions) bool
         - ``state`` (B, 7, G, G): belief, obstacles, drones, humans, confirmed open mines,
           searched, time left
@@ -706,7 +672,7 @@ class SearchCore:
         return self._pool(painted[:, :, : self.HW].reshape(len(envs), 2, self.H, self.W))
 
     def observe_windows(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """``window`` (B, A, 10, K, K) and ``action_mask`` (B, A, n_actions): the cell policy's input."""
+        """``window`` (B, A, 7, K, K) and ``action_mask`` (B, A, n_actions): the cell policy's input."""
         return self._windows(), self.action_mask()
 
     def state(self, pooled: Optional[torch.Tensor] = None) -> torch.Tensor:
@@ -739,31 +705,8 @@ class SearchCore:
             goal.float(),
             self._goal_progress(flat),
             self._mate_progress(cells),
-            *self._coarse_windows(),
         ]
         return torch.stack(chans, 2).view(B, A, len(chans), k, k)
-
-    def _coarse_windows(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Three (B, A, K*K) channels over a window COARSE_BLOCK times as wide: at window cell
-        (i, j), the mean belief, the blocked fraction (off the map counts as blocked) and the
-        fraction of cells in the agent's goal region over the COARSE_BLOCK-sided block centred on
-        the cell (row + s*(i - r), col + s*(j - r)).
-
-        The fine window shows 2r + 1 cells; mass, a partner or the goal region's far part just
-        beyond it was invisible to the cell policy (docs/BENCHMARKS.md). These see 3 times as far.
-        """
-        B, A, n = self.B, self.A, float(self.COARSE_BLOCK ** 2)
-        pad = self.canvas_pad
-        at = ((self.pos[..., 0] + pad) * self.canvas_w + self.pos[..., 1] + pad)[..., None] + self.coarse_offsets
-        belief = self._block_sums(self.grid_view(self.belief)[:, None]).view(B, -1)
-        coarse_belief = torch.gather(belief, 1, at.view(B, -1)).view(at.shape) / n
-        world = self.world_of_env.view(B, 1, 1)
-        blocked = self.world_coarse_blocked[world * self.canvas_cells + at]
-        has_goal = self.goal_region >= 0
-        row = torch.where(has_goal, self.world_of_env[:, None] * self.max_regions + self.goal_region,
-                          torch.full_like(self.goal_region, len(self.worlds) * self.max_regions))
-        goal = self.coarse_goal_table().view(-1)[row[..., None] * self.canvas_cells + at].float() / n
-        return coarse_belief, blocked, goal
 
     def _goal_progress(self, flat: torch.Tensor) -> torch.Tensor:
         """(B, A, K*K) how much nearer the goal region each window cell is than the agent, in

@@ -31,7 +31,6 @@ import torch
 
 from hmars_rl.config import from_dict, to_dict
 from hmars_rl.envs.config import EnvConfig
-from hmars_rl.envs.core import SearchCore
 from hmars_rl.errors import ConfigError
 from hmars_rl.policies.region import MASKED_LOGIT, region_pool_matrix
 from hmars_rl.world import World
@@ -39,9 +38,8 @@ from hmars_rl.world.grid import MOVE_NAMES, MOVES, n_moves
 
 #: Bump when a tensor, a channel or a manifest field changes meaning.
 # 2: regional channels 6-7 are region_information and mates_goals (were entropy, obstacles);
-# 3: the window's channel 6, mate_progress, and options.region_draws;
-# 5: the window's coarse channels 7-9 and sizes.coarse_block (4, a team-mine channel, was never shipped)
-SCHEMA_VERSION = 5
+# 3: the window's channel 6, mate_progress, and options.region_draws
+SCHEMA_VERSION = 3
 #: Default opset: the newest one Unity Sentis reads (7-15); ONNX Runtime and Unreal NNE read it too.
 OPSET = 15
 #: The model property that holds the manifest (as JSON, less ``maps``).
@@ -77,10 +75,6 @@ WINDOW_CHANNELS = (
     ("mate_progress", [-1.0, 1.0], "(e(agent) - e(cell)) / window_radius clipped to [-1, 1], e: straight-line "
      "distance in cells to the nearest other agent of the agent's group (ties: the lower agent index); 0 "
      "everywhere when the group has no other agent"),
-    ("coarse_belief", [0.0, 1.0], "mean of p over the coarse_block-sided block of cells centred on "
-     "(row + coarse_block * (i - r), col + coarse_block * (j - r)), cells off the map counting 0"),
-    ("coarse_blocked", [0.0, 1.0], "fraction of that block off the map or on obstacles"),
-    ("coarse_goal_region", [0.0, 1.0], "fraction of that block in the agent's goal region, 0 everywhere without a goal"),
 )
 OPTION_RULES = {
     "decide_when": [
@@ -173,8 +167,7 @@ def build_manifest(spec, env: EnvConfig, option_timeout: int, max_regions: int, 
         "producer": {**versions, "onnx": onnx.__version__, "opset": int(opset)},
         "source": source,
         "sizes": {"global_size": g, "window": k, "window_radius": (k - 1) // 2, "max_regions": int(max_regions),
-                  "n_actions": n_act, "image_channels": len(images), "window_channels": len(window),
-                  "coarse_block": SearchCore.COARSE_BLOCK},
+                  "n_actions": n_act, "image_channels": len(images), "window_channels": len(window)},
         "observations": {"images": images, "window": window,
                          "window_layout": "window[c, i, j] is the cell (row + i - r, col + j - r), r = window_radius"},
         "actions": actions,
@@ -233,7 +226,7 @@ def manifest_schema() -> dict:
                               "opset": {"type": "integer", "minimum": 15}}),
             "source": {"anyOf": [{"type": "object"}, {"type": "null"}]},
             "sizes": _obj({k: pos for k in ("global_size", "window", "max_regions", "n_actions", "image_channels",
-                                            "window_channels", "coarse_block")} | {"window_radius": count}),
+                                            "window_channels")} | {"window_radius": count}),
             "observations": _obj({"images": {"type": "array", "items": image_channel},
                                   "window": {"type": "array", "items": _obj(channel)}, "window_layout": text}),
             "actions": {"type": "array", "minItems": 2,

@@ -2,8 +2,7 @@
 
 An egocentric window CNN over the ``window`` observation (belief, blocked, searched,
 teammates, goal region, progress toward the goal region, progress toward the nearest group
-mate, and the belief, obstacles and goal region over 3 x 3 blocks, three times as far): the
-goal region conditions it through its three channels. Outputs masked logits over
+mate): the goal region conditions it through its two channels. Outputs masked logits over
 the simulator's actions (stay, moves, defuse).
 """
 
@@ -18,7 +17,7 @@ from hmars_rl.policies.region import masked_logits
 class CellPolicy(nn.Module):
     """Window CNN -> masked action logits.
 
-    :param in_channels: window channels (10: :attr:`SearchCore.WINDOW_LAYOUT`).
+    :param in_channels: window channels (7: :attr:`SearchCore.WINDOW_LAYOUT`).
     :param window: window side K = 2r + 1 (at least 5).
     :param n_actions: simulator actions (moves + stay + defuse).
     :param hidden: width of the last hidden layer.
