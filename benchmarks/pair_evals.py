@@ -7,8 +7,10 @@ file, are checked equal first (same maps, same mines: otherwise the pairing mean
 
     python benchmarks/pair_evals.py docs/eval_a.json docs/eval_b.json --json docs/pair.json
 
-Prints each file's teams (defused, with the ratio to the teacher) and every team against the
-first one, paired as ``hmars eval`` pairs checkpoints (:func:`compare_to_first`).
+Prints each file's teams (defused, with the ratio to the teacher), each team's episodes against
+the teacher's (ahead, level, behind, and the share of the gap carried by the episodes at least
+``--short-by`` mines behind: :func:`against_teacher`), and every team against the first one,
+paired as ``hmars eval`` pairs checkpoints (:func:`compare_to_first`).
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ def main() -> None:
     ap.add_argument("--reference", default=None, help="the team the others are paired against (default: the first)")
     ap.add_argument("--tail", type=int, default=3,
                     help="also count each team's episodes with at most this many defused")
+    ap.add_argument("--short-by", type=int, default=3,
+                    help="also count each team's episodes at least this many mines behind the teacher's, and their share")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
 
@@ -58,12 +62,28 @@ def main() -> None:
         print(f"{c}: defused {d['mean']:.2f} [{d['ci95'][0]:.2f}, {d['ci95'][1]:.2f}]{ratio}; "
               f"{tails[c]} of {s['episodes']} episodes at most {args.tail}")
     print(f"teacher: {tails['teacher']} of {len(refs)} episodes at most {args.tail} defused")
+    gaps = {c: against_teacher([e for e in episodes if e["checkpoint"] == c], teacher, args.short_by) for c in teams}
+    for c, g in gaps.items():
+        print(f"{c} against the teacher, episode by episode: {g['ahead']} ahead, {g['level']} level, "
+              f"{g['behind']} behind, net {g['net']:+d} mines; the {g['far_behind']} episodes at least "
+              f"{args.short_by} behind carry {g['far_behind_net']:+d}")
     versus = compare_to_first(episodes, teams)
     print(format_comparison(teams[0], versus))
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"evals": args.evals, "teams": teams, "per_team": per_team, "versus_first": versus,
-                       f"episodes_with_at_most_{args.tail}_defused": tails}, f, indent=1)
+                       f"episodes_with_at_most_{args.tail}_defused": tails,
+                       f"against_teacher_short_by_{args.short_by}": gaps}, f, indent=1)
+
+
+def against_teacher(played: list, teacher: dict, short_by: int) -> dict:
+    """How a team's episodes compare with the teacher's on the same (map, seed): how many are
+    ahead, level and behind, the net difference in defused mines, and how much of it the
+    episodes at least ``short_by`` mines behind carry (where the gap to the teacher lies)."""
+    diffs = [e["defused"] - teacher[(e["map"], e["seed"])][1] for e in played if (e["map"], e["seed"]) in teacher]
+    far = [d for d in diffs if d <= -short_by]
+    return {"episodes": len(diffs), "ahead": sum(d > 0 for d in diffs), "level": sum(d == 0 for d in diffs),
+            "behind": sum(d < 0 for d in diffs), "net": sum(diffs), "far_behind": len(far), "far_behind_net": sum(far)}
 
 
 if __name__ == "__main__":

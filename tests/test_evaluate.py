@@ -185,16 +185,33 @@ def test_repeats_play_each_held_out_map_with_other_seeds_and_are_refused_on_name
         evaluate(env, "unused.pt", maps=["Boston_0_256"], n_maps=1, repeats=2, planners=["random"], workers=1)
 
 
-def _mappo_benchmark():
-    """benchmarks/mappo_vs_imitation.py as a module (benchmarks/ is not a package)."""
+def _benchmark(name: str = "mappo_vs_imitation"):
+    """benchmarks/<name>.py as a module (benchmarks/ is not a package)."""
     import importlib.util
     from pathlib import Path
 
-    spec = importlib.util.spec_from_file_location(
-        "mappo_vs_imitation", Path(__file__).resolve().parents[1] / "benchmarks" / "mappo_vs_imitation.py")
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py")
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
     return bench
+
+
+def _mappo_benchmark():
+    return _benchmark("mappo_vs_imitation")
+
+
+def test_against_teacher_counts_each_episode_against_the_teachers_on_its_map_and_seed():
+    """pair_evals' gap summary, on four episodes counted by hand: one ahead, one level, two behind
+    (one of them by 4, at least --short-by 3); an episode the teacher did not play is left out."""
+    against_teacher = _benchmark("pair_evals").against_teacher
+    teacher = {("m0", 0): (7, 7, 300), ("m0", 1): (6, 5, 300), ("m1", 0): (8, 8, 250), ("m1", 1): (7, 6, 300)}
+    played = [{"map": "m0", "seed": 0, "defused": 8}, {"map": "m0", "seed": 1, "defused": 5},
+              {"map": "m1", "seed": 0, "defused": 4}, {"map": "m1", "seed": 1, "defused": 5},
+              {"map": "m2", "seed": 0, "defused": 0}]
+    got = against_teacher(played, teacher, 3)
+    assert got == {"episodes": 4, "ahead": 1, "level": 1, "behind": 2, "net": 1 + 0 - 4 - 1,
+                   "far_behind": 1, "far_behind_net": -4}
+    assert against_teacher(played, teacher, 1)["far_behind"] == 2
 
 
 def test_learning_curve_plot_with_a_labelled_reference_writes_the_png(tmp_path):
