@@ -266,11 +266,7 @@ def test_observation_shapes_and_regional_mass(small_world):
     g, k = core.config.observation.global_size, core.window_size
     assert obs["global"].shape == (2, core.A, 5, g, g)
     assert obs["regional"].shape == (2, core.A, 4, g, g)
-    assert obs["window"].shape == (2, core.A, 8, k, k)
-    ranks = [core.agent_group[:a].count(grp) for a, grp in enumerate(core.agent_group)]
-    for a, rank in enumerate(ranks):  # channel 7: the index within the group, scaled to [0, 1]
-        size = core.agent_group.count(core.agent_group[a])
-        assert torch.all(obs["window"][:, a, 7] == rank / max(1, size - 1))
+    assert obs["window"].shape == (2, core.A, 7, k, k)
     assert obs["state"].shape == (2, 7, g, g)
     per_region = core.region_expected_targets()
     assert torch.allclose(per_region.sum(1), core.belief[:, : core.HW].sum(1), atol=1e-3)
@@ -460,7 +456,7 @@ def test_mate_progress_channel_points_to_the_nearest_group_mate(small_world):
     agent's group (straight-line e, ties to the lower index), a loop reference; 0 without a mate."""
     core = make_core(short_config(start="random"), 3, worlds=[small_world])
     core.reset(seed=5)
-    assert core.WINDOW_LAYOUT[6] == "mate_progress"
+    assert core.WINDOW_LAYOUT[6] == "mate_progress" and core.WINDOW_CHANNELS == 7
     win = core.observe_windows()[0][:, :, 6]
     r = core.config.observation.window_radius
     groups = core.agent_group

@@ -132,7 +132,7 @@ class SearchCore:
                     "region_expected_mines", "region_information", "mates_goals", "self")
     #: The channels of the cell policy's window (see :meth:`observe`); saved with checkpoints too.
     WINDOW_LAYOUT = ("belief", "blocked", "searched", "teammates", "goal_region", "goal_progress",
-                     "mate_progress", "group_rank")
+                     "mate_progress")
     #: Channels of each observation (see :meth:`observe`); the faces' specs read these.
     GLOBAL_CHANNELS, REGIONAL_CHANNELS, WINDOW_CHANNELS, STATE_CHANNELS = 5, 4, len(WINDOW_LAYOUT), 7
 
@@ -179,11 +179,6 @@ class SearchCore:
         # (A, A) float: 1 where agents i != j belong to the same group (see mates_goals).
         same = self.is_drone[:, None] == self.is_drone[None, :]
         self.mates = (same & ~torch.eye(len(self.agent_group), dtype=torch.bool, device=dev)).float()
-        # The agent's index within its group, scaled to [0, 1]: a shared actor can then break the
-        # symmetry of two humans each waiting at a mine of its own for the other (a split wait).
-        ranks = [self.agent_group[:i].count(g) for i, g in enumerate(self.agent_group)]
-        sizes = [self.agent_group.count(g) for g in self.agent_group]
-        self.group_rank = torch.tensor([r / max(1, n - 1) for r, n in zip(ranks, sizes)], device=dev)
         self.move_delta = torch.as_tensor(MOVES[: self.n_moves].copy(), device=dev)
         r = self.config.observation.window_radius
         dr, dc = torch.meshgrid(torch.arange(-r, r + 1, device=dev), torch.arange(-r, r + 1, device=dev), indexing="ij")
@@ -710,7 +705,6 @@ class SearchCore:
             goal.float(),
             self._goal_progress(flat),
             self._mate_progress(cells),
-            self.group_rank.view(1, A, 1).expand(B, A, cells.shape[2]),
         ]
         return torch.stack(chans, 2).view(B, A, len(chans), k, k)
 

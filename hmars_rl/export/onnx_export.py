@@ -39,7 +39,7 @@ from hmars_rl.world.grid import MOVE_NAMES, MOVES, n_moves
 #: Bump when a tensor, a channel or a manifest field changes meaning.
 # 2: regional channels 6-7 are region_information and mates_goals (were entropy, obstacles);
 # 3: the window's channel 6, mate_progress, and options.region_draws
-SCHEMA_VERSION = 6
+SCHEMA_VERSION = 3
 #: Default opset: the newest one Unity Sentis reads (7-15); ONNX Runtime and Unreal NNE read it too.
 OPSET = 15
 #: The model property that holds the manifest (as JSON, less ``maps``).
@@ -75,7 +75,6 @@ WINDOW_CHANNELS = (
     ("mate_progress", [-1.0, 1.0], "(e(agent) - e(cell)) / window_radius clipped to [-1, 1], e: straight-line "
      "distance in cells to the nearest other agent of the agent's group (ties: the lower agent index); 0 "
      "everywhere when the group has no other agent"),
-    ("group_rank", [0.0, 1.0], "the agent's index within its group / max(1, group size - 1), on every cell"),
 )
 OPTION_RULES = {
     "decide_when": [
