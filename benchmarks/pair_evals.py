@@ -79,7 +79,9 @@ def main() -> None:
 def against_teacher(played: list, teacher: dict, short_by: int) -> dict:
     """How a team's episodes compare with the teacher's on the same (map, seed): how many are
     ahead, level and behind, the net difference in defused mines, and how much of it the
-    episodes at least ``short_by`` mines behind carry (where the gap to the teacher lies)."""
+    episodes at least ``short_by`` mines behind carry (where the gap to the teacher lies).
+
+    :param teacher: ``(map, seed) -> (confirmed, defused, steps)`` of the teacher's episodes."""
     diffs = [e["defused"] - teacher[(e["map"], e["seed"])][1] for e in played if (e["map"], e["seed"]) in teacher]
     far = [d for d in diffs if d <= -short_by]
     return {"episodes": len(diffs), "ahead": sum(d > 0 for d in diffs), "level": sum(d == 0 for d in diffs),

@@ -31,7 +31,7 @@ def test_default_yaml_loads_and_round_trips(tmp_path):
 
 @pytest.mark.parametrize("path", ["configs/long.yaml", "benchmarks/configs/region_hidden32.yaml",
                                   "benchmarks/configs/validation.yaml", "benchmarks/configs/no_mask_idle.yaml",
-                                  "benchmarks/configs/independent_draws.yaml"])
+                                  "benchmarks/configs/independent_draws.yaml", "benchmarks/configs/validation_window7.yaml"])
 def test_benchmark_configs_differ_from_the_default_only_where_they_say(path):
     root = Path(__file__).resolve().parent.parent
     cfg, default = to_dict(load_config(root / path)), to_dict(load_config())
@@ -41,7 +41,8 @@ def test_benchmark_configs_differ_from_the_default_only_where_they_say(path):
                 "benchmarks/configs/region_hidden32.yaml": {"train.name", "train.policy", "train.eval"},
                 "benchmarks/configs/validation.yaml": {"train.eval"},
                 "benchmarks/configs/no_mask_idle.yaml": {"env.defuse", "train.eval"},
-                "benchmarks/configs/independent_draws.yaml": {"env.defuse", "train.eval", "train.policy"}}[path]
+                "benchmarks/configs/independent_draws.yaml": {"env.defuse", "train.eval", "train.policy"},
+                "benchmarks/configs/validation_window7.yaml": {"env.observation", "train.eval"}}[path]
     assert changed == expected
     assert load_config(root / path).train.ppo.epochs == 1  # the default's schedule, no pin
 

@@ -185,7 +185,7 @@ def test_repeats_play_each_held_out_map_with_other_seeds_and_are_refused_on_name
         evaluate(env, "unused.pt", maps=["Boston_0_256"], n_maps=1, repeats=2, planners=["random"], workers=1)
 
 
-def _benchmark(name: str = "mappo_vs_imitation"):
+def _benchmark(name: str):
     """benchmarks/<name>.py as a module (benchmarks/ is not a package)."""
     import importlib.util
     from pathlib import Path
@@ -194,10 +194,6 @@ def _benchmark(name: str = "mappo_vs_imitation"):
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
     return bench
-
-
-def _mappo_benchmark():
-    return _benchmark("mappo_vs_imitation")
 
 
 def test_against_teacher_counts_each_episode_against_the_teachers_on_its_map_and_seed():
@@ -219,7 +215,7 @@ def test_learning_curve_plot_with_a_labelled_reference_writes_the_png(tmp_path):
     whole evaluation (the reference's path shadowed the PNG's)."""
     import argparse
 
-    bench = _mappo_benchmark()
+    bench = _benchmark("mappo_vs_imitation")
     row = {"learned": {"defused": {"mean": 6.0, "ci95": [5.8, 6.2]}}}
     report = {"per_seed": {"imitation.pt": row, "a.pt": row, "ref.pt": row}}
     args = argparse.Namespace(imitation="imitation.pt", reference=[("shipped", "ref.pt")], maps=50,
@@ -235,7 +231,7 @@ def test_mappo_variant_names_where_its_ppo_differs_from_todays_defaults():
     from hmars_rl.config import to_dict
     from hmars_rl.trainers.config import PPOConfig
 
-    bench = _mappo_benchmark()
+    bench = _benchmark("mappo_vs_imitation")
     today = to_dict(PPOConfig())
     assert bench.ppo_differences("v", {**today, "iterations": 7}) == "v: train.ppo as today's defaults"
     stale = bench.ppo_differences("v", {**today, "epochs": 3})
