@@ -9,7 +9,6 @@ import torch
 
 from hmars_rl.envs.core import SearchCore
 from hmars_rl.envs.factory import make_worlds
-from hmars_rl.policies.critic import pooled_state
 from hmars_rl.policies.team import TeamSpec
 from hmars_rl.trainers.mappo import MAPPOTrainer
 from hmars_rl.trainers.train import build_policy
@@ -58,25 +57,6 @@ def test_the_critic_warm_up_leaves_the_actors_unchanged():
     after = trainer.policy.state_dict()
     assert all(torch.equal(v, after[k]) for k, v in actors.items())
     assert any(not torch.equal(v, after[k]) for k, v in critics.items())
-
-
-def test_critic_epochs_train_the_critics_only_and_fit_them_closer():
-    """Extra critic passes (``critic_epochs``) after the joint pass: the actors end as without
-    them, bit for bit, and the critics' loss on the update's own batch is lower."""
-    plain, extra = make_trainer(), make_trainer(critic_epochs=6)
-    ro = plain.collectors.collect()
-    batches = {g: plain._cell_batch(ro, g) for g in plain.policy.spec.groups}
-    for trainer in (plain, extra):
-        trainer.update(ro, iteration=1, log=lambda *a: None)  # past the warm-up: actors train too
-    after = {name: t.policy.state_dict() for name, t in (("plain", plain), ("extra", extra))}
-    actors = [k for k in after["plain"] if "critic" not in k]
-    critics = [k for k in after["plain"] if "critic" in k]
-    assert all(torch.equal(after["plain"][k], after["extra"][k]) for k in actors)
-    assert any(not torch.equal(after["plain"][k], after["extra"][k]) for k in critics)
-    for g, td in batches.items():
-        with torch.no_grad():
-            losses = [float(t.losses[(g, "cell")].loss_critic(td.clone())[0].mean()) for t in (plain, extra)]
-        assert losses[1] < losses[0], g
 
 
 @pytest.mark.parametrize("level", ["cell", "region"])
@@ -150,16 +130,3 @@ def test_a_linear_learning_rate_anneals_from_the_iteration_counter():
     constant = make_trainer(lr=1e-3, iterations=10)
     constant.update(ro, iteration=9, log=lambda *a: None)
     assert all(g["lr"] == 1e-3 for g in constant.opt.param_groups)
-
-
-def test_with_value_norm_output_the_advantages_read_the_critic_in_the_running_units():
-    trainer = make_trainer(value_norm="output")
-    norm = trainer.losses[("drones", "cell")].value_norm
-    norm.update(torch.tensor([[2.0], [6.0]]))  # running mean 4, standard deviation 2
-    ro = trainer.collectors.collect()
-    states = pooled_state(ro.state).flatten(0, 1)[:16]
-    with torch.no_grad():
-        raw = trainer.policy.groups["drones"].cell_critic(states)
-        assert torch.allclose(trainer._returns("drones", "cell", states), raw * 2 + 4, atol=1e-4)
-        plain = make_trainer()
-        assert torch.equal(plain._returns("drones", "cell", states), plain.policy.groups["drones"].cell_critic(states))

@@ -78,15 +78,9 @@ class PPOConfig:
     clip_epsilon: float = fld(0.2, "PPO ratio clip (<= 0.2)")
     entropy_coef: float = fld(0.005, "entropy bonus weight")
     critic_coef: float = fld(0.5, "critic loss weight")
-    value_norm: Literal["loss", "output"] = fld(
-        "loss", "loss: the critics output returns, the loss compares them in the running stats' units; "
-        "output: the critics output normalised values, denormalised for the advantages (the MAPPO paper's)")
     max_grad_norm: float = fld(1.0, "gradient clipping")
     kl_coef: float = fld(0.5, "initial weight of the KL to the cloned teacher (decays linearly to 0)")
     kl_decay_iterations: int = fld(60, "iterations over which the KL weight decays to 0")
-    critic_epochs: int = fld(
-        0, "extra passes over each update's batch that train the critics only (after the joint pass; "
-        "with one epoch a critic takes 2 gradient steps per iteration)")
     critic_warmup_iterations: int = fld(3, "first iterations train the critics only (actors frozen)")
     train_levels: Literal["both", "cell", "region"] = fld("both", "which levels MAPPO fine-tunes")
     region_samples: int = fld(512, "at most this many region decisions per group and iteration enter the update (a random subset)")
@@ -100,7 +94,6 @@ class PPOConfig:
         check(self.lr > 0, f"lr: must be > 0, got {self.lr}")
         check(self.kl_coef >= 0 and self.kl_decay_iterations >= 1,
               f"kl_coef, kl_decay_iterations: need >= 0 and >= 1, got {self.kl_coef}, {self.kl_decay_iterations}")
-        check(self.critic_epochs >= 0, f"critic_epochs: must be >= 0, got {self.critic_epochs}")
         check(self.critic_warmup_iterations >= 0, f"critic_warmup_iterations: must be >= 0, got {self.critic_warmup_iterations}")
         n = self.envs * self.rollout_steps
         check(self.minibatch_size <= n * 4,

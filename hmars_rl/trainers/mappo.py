@@ -69,21 +69,6 @@ class _RegionCriticNet(nn.Module):
         return self.critic.value_of(state, agent)
 
 
-class _Denormalised(nn.Module):
-    """A critic whose network predicts returns in the running statistics' units. The loss
-    normalises what the critic returns with the same statistics, so the network is fitted to
-    standardised returns from the first update, whatever the returns' scale; the advantages read
-    returns. A network that outputs returns itself starts near 0 and must grow to their scale by
-    small Adam steps, which took the default's critics some 25 iterations (docs/BENCHMARKS.md)."""
-
-    def __init__(self, critic: nn.Module, norm: PopArtValueNorm):
-        super().__init__()
-        self.critic, self.norm = critic, norm
-
-    def forward(self, *args: torch.Tensor) -> torch.Tensor:
-        return self.norm.denormalize(self.critic(*args))
-
-
 class _LastOutput:
     """A forward hook keeping a module's last output. The KL term reads the logits the loss has
     just computed: a second actor pass would double the actor's forward and backward cost."""
@@ -110,9 +95,8 @@ def _actor(net: nn.Module, in_keys: list, prefix: tuple) -> ProbabilisticActor:
                               log_prob_key=prefix + ("action_log_prob",))
 
 
-def _loss(actor: ProbabilisticActor, critic: TensorDictModule, norm: PopArtValueNorm, cfg: PPOConfig, prefix: tuple,
-          multi: bool) -> MAPPOLoss:
-    loss = MAPPOLoss(actor, critic, value_norm=norm, clip_epsilon=cfg.clip_epsilon,
+def _loss(actor: ProbabilisticActor, critic: TensorDictModule, cfg: PPOConfig, prefix: tuple, multi: bool) -> MAPPOLoss:
+    loss = MAPPOLoss(actor, critic, value_norm=PopArtValueNorm(shape=1), clip_epsilon=cfg.clip_epsilon,
                      entropy_coeff=cfg.entropy_coef, critic_coeff=cfg.critic_coef,
                      normalize_advantage_exclude_dims=(-2,) if multi else ())
     loss.set_keys(action=prefix + ("action",), sample_log_prob=prefix + ("action_log_prob",),
@@ -142,28 +126,21 @@ class MAPPOTrainer:
         pools = self.pools
         self.losses: dict[tuple[str, str], MAPPOLoss] = {}
         self.loss_logits: dict[tuple[str, str], _LastOutput] = {}
-        output = cfg.value_norm == "output"
         for g in policy.spec.groups:
             nets = policy.groups[g]
-            norms = {"cell": PopArtValueNorm(shape=1), "region": PopArtValueNorm(shape=1)}
-            critics = {level: _Denormalised(net, norms[level]) if output else net
-                       for level, net in (("cell", nets.cell_critic), ("region", _RegionCriticNet(nets.region_critic)))}
             cell_net = _CellActorNet(nets.cell)
             cell_actor = _actor(cell_net, [("agents", "window"), ("agents", "mask")], ("agents",))
-            cell_critic = TensorDictModule(critics["cell"], in_keys=["state"],
-                                           out_keys=[("agents", "state_value")])
-            self.losses[(g, "cell")] = _loss(cell_actor, cell_critic, norms["cell"], cfg, ("agents",), multi=True)
+            cell_critic = TensorDictModule(nets.cell_critic, in_keys=["state"], out_keys=[("agents", "state_value")])
+            self.losses[(g, "cell")] = _loss(cell_actor, cell_critic, cfg, ("agents",), multi=True)
             reg_net = _RegionActorNet(nets.region, pools)
             reg_actor = _actor(reg_net, ["images", "world", "rmask"], ())
-            reg_critic = TensorDictModule(critics["region"], in_keys=["state", "agent"],
+            reg_critic = TensorDictModule(_RegionCriticNet(nets.region_critic), in_keys=["state", "agent"],
                                           out_keys=["state_value"])
-            self.losses[(g, "region")] = _loss(reg_actor, reg_critic, norms["region"], cfg, (), multi=False)
+            self.losses[(g, "region")] = _loss(reg_actor, reg_critic, cfg, (), multi=False)
             self.loss_logits[(g, "cell")], self.loss_logits[(g, "region")] = _LastOutput(cell_net), _LastOutput(reg_net)
         params = list(policy.parameters()) + [p for l in self.losses.values() for p in l.value_norm.parameters()]
         self.opt = torch.optim.Adam(params, lr=cfg.lr)
         self.gen = torch.Generator().manual_seed(seed)
-        # The critic-only passes draw their own minibatches, so that they leave the actors' draws as they are.
-        self.critic_gen = torch.Generator().manual_seed(seed + 1)
 
     def state_dict(self) -> dict:
         """The trainer's own state (the policy's weights are saved by the caller)."""
@@ -171,7 +148,6 @@ class MAPPOTrainer:
             "teacher": self.teacher.state_dict(), "optimizer": self.opt.state_dict(),
             "value_norms": {f"{g}/{lvl}": l.value_norm.state_dict() for (g, lvl), l in self.losses.items()},
             "collectors": self.collectors.state_dict(), "rng": self.gen.get_state(),
-            "critic_rng": self.critic_gen.get_state(),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -181,8 +157,6 @@ class MAPPOTrainer:
             l.value_norm.load_state_dict(state["value_norms"][f"{g}/{lvl}"])
         self.collectors.load_state_dict(state["collectors"])
         self.gen.set_state(state["rng"])
-        if "critic_rng" in state:  # checkpoints from before critic_epochs have none (and drew none)
-            self.critic_gen.set_state(state["critic_rng"])
 
     def learning_rate(self, iteration: int) -> float:
         """The learning rate of MAPPO iteration ``iteration`` (0-based), from the counter alone, so
@@ -196,21 +170,14 @@ class MAPPOTrainer:
 
     # ------------------------------------------------------------------ batches
 
-    def _returns(self, g: str, level: str, states: torch.Tensor) -> torch.Tensor:
-        """(N, A_g, 1): the group's critic of ``level`` on ``states``, in returns (the advantages' units)."""
-        nets = self.policy.groups[g]
-        values = (nets.cell_critic if level == "cell" else nets.region_critic)(states)
-        if self.cfg.value_norm == "output":
-            return self.losses[(g, level)].value_norm.denormalize(values)
-        return values
-
     def _cell_batch(self, ro: Rollout, g: str, states: Optional[torch.Tensor] = None) -> TensorDict:
         """:param states: ``pooled_state(ro.state)``, when the caller has it already."""
         states = pooled_state(ro.state) if states is None else states
         ids = torch.as_tensor(self.policy.spec.agents(g))
         B, T = ro.reward.shape
+        critic = self.policy.groups[g].cell_critic
         with torch.no_grad():
-            values = self._returns(g, "cell", states.flatten(0, 1)).view(B, T + 1, len(ids))
+            values = critic(states.flatten(0, 1)).view(B, T + 1, len(ids))
         v, nv = values[:, :-1], values[:, 1:]
         shape = (B, len(ids), T, 1)
         r = ro.reward[:, None, :, None].expand(shape)
@@ -234,8 +201,9 @@ class MAPPOTrainer:
         spec = self.policy.spec
         ids = torch.as_tensor(spec.agents(g))
         B, T = ro.reward.shape
+        critic = self.policy.groups[g].region_critic
         with torch.no_grad():
-            values = self._returns(g, "region", states.flatten(0, 1)).view(B, T + 1, len(ids))
+            values = critic(states.flatten(0, 1)).view(B, T + 1, len(ids))
         due = ro.due[:, :, ids]  # (B, T, A_g)
         seq = lambda x: x.permute(0, 2, 1).reshape(B * len(ids), -1)  # noqa: E731  (B*A_g, T)
         adv, target = option_advantages(seq(due), seq(ro.reward[:, :, None].expand_as(due)),
@@ -284,18 +252,6 @@ class MAPPOTrainer:
         p_ref = torch.softmax(ref, -1)
         return (p_ref * (torch.log_softmax(ref, -1) - torch.log_softmax(logits_now, -1))).sum(-1).mean()
 
-    def _step(self, loss: torch.Tensor) -> None:
-        self.opt.zero_grad()
-        loss.backward()
-        nn.utils.clip_grad_norm_(self.policy.parameters(), self.cfg.max_grad_norm)
-        self.opt.step()
-
-    def _fit_critic(self, loss_fn: MAPPOLoss, td: TensorDict, size: int) -> None:
-        """``cfg.critic_epochs`` passes of the critic's loss alone over ``td``, in minibatches of ``size``."""
-        for _ in range(self.cfg.critic_epochs):
-            for idx in torch.randperm(td.shape[0], generator=self.critic_gen).split(size):
-                self._step(loss_fn.loss_critic(td[idx])[0].mean())
-
     def update(self, ro: Rollout, iteration: int, log: Callable[[str, float, int], None]) -> None:
         cfg = self.cfg
         warm = iteration < cfg.critic_warmup_iterations
@@ -326,7 +282,10 @@ class MAPPOTrainer:
                         ref = mb["agents", "teacher_logits"] if level == "cell" else mb["teacher_logits"]
                         kl = self._kl(ref, logits_now)
                         total = total + out["loss_objective"] + out["loss_entropy"] + kl_w * kl
-                    self._step(total)
+                    self.opt.zero_grad()
+                    total.backward()
+                    nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.max_grad_norm)
+                    self.opt.step()
                     for k, v in (("loss_objective", out["loss_objective"]), ("loss_critic", out["loss_critic"]),
                                  ("loss_entropy", out["loss_entropy"]), ("kl_teacher", kl),
                                  ("clip_fraction", out.get("clip_fraction", torch.zeros(()))),
@@ -334,7 +293,6 @@ class MAPPOTrainer:
                                  ("explained_variance", out.get("explained_variance", torch.zeros(())))):
                         sums[k] = sums.get(k, 0.0) + float(v.detach().mean())
                     count += 1
-            self._fit_critic(loss_fn, td, size)
             for k, v in sums.items():
                 prefix = "charts" if k in ("clip_fraction", "approx_kl", "explained_variance") else "losses"
                 log(f"{prefix}/{g}/{level}_{k}", v / max(count, 1), iteration)
