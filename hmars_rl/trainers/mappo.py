@@ -10,10 +10,16 @@ each group two PPO updates:
   (:mod:`hmars_rl.trainers.semimdp`).
 
 Each loss is TorchRL's :class:`~torchrl.objectives.multiagent.MAPPOLoss` (clipped ratio,
-PopArt value normalisation, entropy bonus) plus ``kl_coef`` times the KL divergence from the
+value normalisation, entropy bonus) plus ``kl_coef`` times the KL divergence from the
 cloned teacher (the policy after imitation, frozen), which decays linearly to 0. During the
-critic warm-up only the critic terms are back-propagated. The team reward is shared by both
-groups (a cooperative team); time-limit ends are terminal because the state holds the time left.
+critic warm-up only the critic terms are back-propagated. The value normalisation is TorchRL's
+(a ``PopArtValueNorm``): the squared error of prediction and target, both standardised by running
+statistics of the targets. The critics themselves output returns, which the advantages read;
+critics that predict standardised returns instead (the MAPPO reference's) were tried and did
+not help (docs/BENCHMARKS.md, "More gradient steps, and critics that fit sooner").
+
+The team reward is shared by both groups (a cooperative team); time-limit ends are terminal
+because the state holds the time left.
 """
 
 from __future__ import annotations
