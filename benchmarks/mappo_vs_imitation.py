@@ -7,7 +7,8 @@ checkpoint and every variant's final checkpoint play the same held-out episodes 
 seed shared), and each variant is compared with imitation pair by pair
 (:func:`hmars_rl.evaluation.evaluate.compare_to_first`). A variant is written
 ``name:field=value,field=value`` over ``train.ppo`` fields (``train.seed=1``, a field named from
-``train``, changes the trainer's seed: the rollouts' and minibatches' draws), e.g.::
+``train``, changes the trainer's seed: the rollouts' and minibatches' draws; a nested one is
+named by its path, ``train.policy.option_timeout=8``), e.g.::
 
     .venv/bin/python benchmarks/mappo_vs_imitation.py RUN/imitation.pt --iterations 40 \\
         --variants default: kl_held:kl_decay_iterations=1000000 --json docs/mappo_vs_imitation.json
@@ -45,6 +46,22 @@ def parse_variant(text: str) -> tuple[str, dict]:
             raise SystemExit(f"variant {text!r}: expected field=value, got {item!r}")
         overrides[key] = yaml.safe_load(value)
     return name, overrides
+
+
+def with_fields(section: dict, fields: dict) -> dict:
+    """``section`` with ``fields`` set, each named by its path below it (``seed``,
+    ``policy.option_timeout``); the dicts along a path are copied, so ``section`` stays as it was."""
+    out = dict(section)
+    for key, value in fields.items():
+        *parents, leaf = key.split(".")
+        node = out
+        for part in parents:
+            if not isinstance(node.get(part), dict):
+                raise SystemExit(f"variant field {key!r}: {part!r} is not a section of the config")
+            node[part] = dict(node[part])
+            node = node[part]
+        node[leaf] = value
+    return out
 
 
 def parse_reference(text: str) -> tuple[str, str]:
@@ -86,7 +103,7 @@ def run_variant(imitation: str, work: Path, name: str, overrides: dict, iteratio
                     "keep_checkpoints": -(-iterations // every) + 1}
     on_train = {k.removeprefix("train."): v for k, v in overrides.items() if k.startswith("train.")}
     on_ppo = {k: v for k, v in overrides.items() if not k.startswith("train.")}
-    cfg["train"].update(on_train)
+    cfg["train"] = with_fields(cfg["train"], on_train)
     cfg["train"]["ppo"] = {**cfg["train"]["ppo"], **on_ppo, "iterations": iterations}
     print(ppo_differences(name, cfg["train"]["ppo"]) + "".join(f"; train.{k}={v}" for k, v in on_train.items()))
     cfg["train"]["eval"] = {**cfg["train"]["eval"], "maps": 0}

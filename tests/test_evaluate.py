@@ -238,6 +238,16 @@ def test_mappo_variant_names_where_its_ppo_differs_from_todays_defaults():
     assert "epochs=3 (now 1)" in stale and "iterations" not in stale
 
 
+def test_mappo_variant_sets_nested_train_fields_on_a_copy():
+    bench = _benchmark("mappo_vs_imitation")
+    stored = {"seed": 0, "policy": {"option_timeout": 4, "region_hidden": 16}}
+    got = bench.with_fields(stored, {"seed": 1, "policy.option_timeout": 8})
+    assert got == {"seed": 1, "policy": {"option_timeout": 8, "region_hidden": 16}}
+    assert stored == {"seed": 0, "policy": {"option_timeout": 4, "region_hidden": 16}}  # as it was loaded
+    with pytest.raises(SystemExit, match="'seed' is not a section"):
+        bench.with_fields(stored, {"seed.x": 1})
+
+
 class _HoldDefuse:
     """Human ``lone`` holds the defuse action from ``start`` on, everyone else stays (a test planner)."""
 
