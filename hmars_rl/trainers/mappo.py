@@ -16,7 +16,8 @@ critic warm-up only the critic terms are back-propagated. The value normalisatio
 (a ``PopArtValueNorm``): the squared error of prediction and target, both standardised by running
 statistics of the targets. The critics themselves output returns, which the advantages read;
 critics that predict standardised returns instead (the MAPPO reference's) were tried and did
-not help (docs/BENCHMARKS.md, "More gradient steps, and critics that fit sooner").
+not help (docs/BENCHMARKS.md, "More gradient steps, critics that fit sooner, other option
+lengths").
 
 The team reward is shared by both groups (a cooperative team); time-limit ends are terminal
 because the state holds the time left.
