@@ -91,8 +91,14 @@ def assert_parents(coarse: Level, fine: Level) -> None:
 def test_same_seed_same_regions(boston: GridMap) -> None:
     a = build_hierarchy(boston, levels=3, seed=0)
     b = build_hierarchy(boston, levels=3, seed=0)
-    for la, lb in zip(a.levels, b.levels):
-        np.testing.assert_array_equal(la.region_of_cell, lb.region_of_cell)
+    for i, (la, lb) in enumerate(zip(a.levels, b.levels)):
+        if not np.array_equal(la.region_of_cell, lb.region_of_cell):
+            # This failed in 2 of 3 fresh-clone CI runs on 2026-12-17 and never in isolation: say
+            # which level differs, and whether only the region ids do.
+            pairs = len(set(zip(la.region_of_cell.tolist(), lb.region_of_cell.tolist())))
+            pytest.fail(f"level {i}: {int((la.region_of_cell != lb.region_of_cell).sum())} of "
+                        f"{la.region_of_cell.size} cells differ; {pairs} (region a, region b) pairs for "
+                        f"{la.n_regions} and {lb.n_regions} regions (as many pairs as regions: a relabelling)")
         np.testing.assert_array_equal(la.medoid, lb.medoid)
         np.testing.assert_array_equal(la.travel, lb.travel)
     assert a.grid_fingerprint == boston.fingerprint() and a.seed == 0
