@@ -88,20 +88,37 @@ def assert_parents(coarse: Level, fine: Level) -> None:
 # Determinism and counts
 
 
-def test_same_seed_same_regions(boston: GridMap) -> None:
-    a = build_hierarchy(boston, levels=3, seed=0)
-    b = build_hierarchy(boston, levels=3, seed=0)
-    for i, (la, lb) in enumerate(zip(a.levels, b.levels)):
-        if not np.array_equal(la.region_of_cell, lb.region_of_cell):
-            # This failed in 2 of 3 fresh-clone CI runs on 2026-12-17 and never in isolation: say
-            # which level differs, and whether only the region ids do.
-            pairs = len(set(zip(la.region_of_cell.tolist(), lb.region_of_cell.tolist())))
-            pytest.fail(f"level {i}: {int((la.region_of_cell != lb.region_of_cell).sum())} of "
-                        f"{la.region_of_cell.size} cells differ; {pairs} (region a, region b) pairs for "
-                        f"{la.n_regions} and {lb.n_regions} regions (as many pairs as regions: a relabelling)")
-        np.testing.assert_array_equal(la.medoid, lb.medoid)
-        np.testing.assert_array_equal(la.travel, lb.travel)
-    assert a.grid_fingerprint == boston.fingerprint() and a.seed == 0
+_DIGESTS = """
+import hashlib
+from hmars_rl.world.maps import load_map
+from hmars_rl.world.hierarchy import build_hierarchy
+grid = load_map("Boston_0_256")
+for _ in range(2):
+    h = build_hierarchy(grid, levels=3, seed=0)
+    assert h.grid_fingerprint == grid.fingerprint() and h.seed == 0
+    print(" ".join(hashlib.sha256(a.tobytes()).hexdigest()[:16]
+                   for level in h.levels for a in (level.region_of_cell, level.medoid, level.travel)))
+"""
+
+
+def test_same_seed_same_regions_in_one_process_and_across_processes() -> None:
+    """Two builds in each of two fresh processes: equal regions, medoids and travel times.
+
+    Fresh processes, because METIS draws from libc's process-wide ``rand()``: a native thread
+    that calls ``rand()`` during a build changes its regions. The gRPC threads an in-process Ray
+    leaves behind (``tests/test_collectors.py`` starts one) do, which made this test fail in 2
+    of 3 fresh-clone CI runs on 2026-12-17 when it built in the pytest process
+    (docs/BENCHMARKS.md, "METIS hierarchy").
+    """
+    import subprocess
+    import sys
+
+    runs = [subprocess.run([sys.executable, "-c", _DIGESTS], capture_output=True, text=True, timeout=300)
+            for _ in range(2)]
+    for r in runs:
+        assert r.returncode == 0, r.stderr
+    lines = [line for r in runs for line in r.stdout.split()]
+    assert len(lines) == 2 * 2 * 2 * 3 and len(set(lines)) == 2 * 3, lines  # 2 levels x 3 arrays, all equal
 
 
 def test_default_count_two_levels(boston: GridMap) -> None:

@@ -11,6 +11,10 @@ Every region is connected and nonempty: METIS is asked for contiguous parts, and
 it still leaves is merged into the neighbouring region it shares the most edges with. The same
 map and parameters (seed included) give the same regions, and a built hierarchy can be cached
 on disk, keyed by the map's fingerprint and the parameters.
+
+One limit: the bundled METIS draws from libc's process-wide ``rand()``, so a native thread that
+calls ``rand()`` during a build (gRPC's, after an in-process Ray) changes its regions
+(docs/BENCHMARKS.md, "METIS hierarchy").
 """
 
 from __future__ import annotations
