@@ -117,8 +117,9 @@ def test_same_seed_same_regions_in_one_process_and_across_processes() -> None:
             for _ in range(2)]
     for r in runs:
         assert r.returncode == 0, r.stderr
-    lines = [line for r in runs for line in r.stdout.split()]
-    assert len(lines) == 2 * 2 * 2 * 3 and len(set(lines)) == 2 * 3, lines  # 2 levels x 3 arrays, all equal
+    digests = [d for r in runs for d in r.stdout.split()]
+    # 2 processes x 2 builds x 2 levels x 3 arrays; equal builds repeat the same 6 digests
+    assert len(digests) == 2 * 2 * 2 * 3 and len(set(digests)) == 2 * 3, digests
 
 
 def test_default_count_two_levels(boston: GridMap) -> None:
