@@ -3,9 +3,13 @@
 
     .venv/bin/python benchmarks/metis_rand_threads.py
 
-Builds Boston_0_256's 3-level hierarchy (seed 0) without and then with a C thread that calls
-``rand()`` in a loop (a small pthread library compiled with ``cc``), and prints a digest of each
-build's regions per level. Equal digests throughout mean the builds do not depend on the thread.
+Partitions Boston_0_256 without and then with a C thread that calls ``rand()`` in a loop (a small
+pthread library compiled with ``cc``), two ways, and prints a digest of each result:
+- ``in-process``: one METIS call in this process (218 parts, seed 0), as builds ran until
+  2026-12-17; with the thread, the digests differ from build to build;
+- ``build_hierarchy``: the 3-level hierarchy (seed 0), whose METIS runs in a helper process
+  (:mod:`hmars_rl.world.metis_process`); equal digests throughout mean it does not depend on
+  the thread.
 Also lists the native symbols of pymetis's extension that draw random numbers.
 
 ``--who-calls CMD ...`` instead runs ``CMD`` with ``rand()`` interposed (``LD_PRELOAD`` of a
@@ -109,7 +113,6 @@ def main() -> None:
         return who_calls(sys.argv[2:])
     import pymetis
 
-    from hmars_rl.world.hierarchy import build_hierarchy
     from hmars_rl.world.maps import load_map
 
     ext = next(Path(pymetis.__file__).parent.glob("_internal*.so"))
@@ -119,14 +122,24 @@ def main() -> None:
     grid = load_map("Boston_0_256")
     with tempfile.TemporaryDirectory() as tmp:
         spin = ctypes.CDLL(str(compile_library(Path(tmp), "spin", _SPIN_C)))
-        print("quiet                 ", digest(build_hierarchy(grid, levels=3, seed=0)))
-        spin.start_spin()
-        try:
-            for _ in range(3):
-                print("with a rand() thread  ", digest(build_hierarchy(grid, levels=3, seed=0)))
-        finally:
-            spin.stop_spin()
-        print("quiet                 ", digest(build_hierarchy(grid, levels=3, seed=0)))
+        for label in ("quiet", "with a rand() thread", "with a rand() thread", "with a rand() thread", "quiet"):
+            if label != "quiet":
+                spin.start_spin()
+            try:
+                print(f"{label:22s} {digests(grid)}", flush=True)
+            finally:
+                if label != "quiet":
+                    spin.stop_spin()
+
+
+def digests(grid) -> str:
+    """In-process METIS's parts and build_hierarchy's regions, as digests."""
+    from hmars_rl.world.hierarchy import build_hierarchy
+    from hmars_rl.world.metis_process import part_graph
+
+    graph = grid.graph
+    in_process = hashlib.sha256(part_graph(graph.indptr, graph.indices, 218, 0).tobytes()).hexdigest()[:8]
+    return f"in-process {in_process}   build_hierarchy {digest(build_hierarchy(grid, levels=3, seed=0))}"
 
 
 if __name__ == "__main__":

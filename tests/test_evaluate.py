@@ -8,6 +8,7 @@ import pytest
 from scipy import stats
 
 from hmars_rl.evaluation.evaluate import compare_to_first, format_comparison, paired_difference, paired_ratio, summarise
+from tests.conftest import load_benchmark
 
 
 def test_paired_difference_matches_scipys_paired_t_interval():
@@ -185,21 +186,10 @@ def test_repeats_play_each_held_out_map_with_other_seeds_and_are_refused_on_name
         evaluate(env, "unused.pt", maps=["Boston_0_256"], n_maps=1, repeats=2, planners=["random"], workers=1)
 
 
-def _benchmark(name: str):
-    """benchmarks/<name>.py as a module (benchmarks/ is not a package)."""
-    import importlib.util
-    from pathlib import Path
-
-    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    return bench
-
-
 def test_against_teacher_counts_each_episode_against_the_teachers_on_its_map_and_seed():
     """pair_evals' gap summary, on four episodes counted by hand: one ahead, one level, two behind
     (one of them by 4, at least --short-by 3); an episode the teacher did not play is left out."""
-    against_teacher = _benchmark("pair_evals").against_teacher
+    against_teacher = load_benchmark("pair_evals").against_teacher
     teacher = {("m0", 0): (7, 7, 300), ("m0", 1): (6, 5, 300), ("m1", 0): (8, 8, 250), ("m1", 1): (7, 6, 300)}
     played = [{"map": "m0", "seed": 0, "defused": 8}, {"map": "m0", "seed": 1, "defused": 5},
               {"map": "m1", "seed": 0, "defused": 4}, {"map": "m1", "seed": 1, "defused": 5},
@@ -215,7 +205,7 @@ def test_learning_curve_plot_with_a_labelled_reference_writes_the_png(tmp_path):
     whole evaluation (the reference's path shadowed the PNG's)."""
     import argparse
 
-    bench = _benchmark("mappo_vs_imitation")
+    bench = load_benchmark("mappo_vs_imitation")
     row = {"learned": {"defused": {"mean": 6.0, "ci95": [5.8, 6.2]}}}
     report = {"per_seed": {"imitation.pt": row, "a.pt": row, "ref.pt": row}}
     args = argparse.Namespace(imitation="imitation.pt", reference=[("shipped", "ref.pt")], maps=50,
@@ -231,7 +221,7 @@ def test_mappo_variant_names_where_its_ppo_differs_from_todays_defaults():
     from hmars_rl.config import to_dict
     from hmars_rl.trainers.config import PPOConfig
 
-    bench = _benchmark("mappo_vs_imitation")
+    bench = load_benchmark("mappo_vs_imitation")
     today = to_dict(PPOConfig())
     assert bench.ppo_differences("v", {**today, "iterations": 7}) == "v: train.ppo as today's defaults"
     stale = bench.ppo_differences("v", {**today, "epochs": 3})
@@ -239,7 +229,7 @@ def test_mappo_variant_names_where_its_ppo_differs_from_todays_defaults():
 
 
 def test_mappo_variant_sets_nested_train_fields_on_a_copy():
-    bench = _benchmark("mappo_vs_imitation")
+    bench = load_benchmark("mappo_vs_imitation")
     stored = {"seed": 0, "policy": {"option_timeout": 4, "region_hidden": 16}}
     got = bench.with_fields(stored, {"seed": 1, "policy.option_timeout": 8})
     assert got == {"seed": 1, "policy": {"option_timeout": 8, "region_hidden": 16}}

@@ -104,11 +104,11 @@ for _ in range(2):
 def test_same_seed_same_regions_in_one_process_and_across_processes() -> None:
     """Two builds in each of two fresh processes: equal regions, medoids and travel times.
 
-    Fresh processes, because METIS draws from libc's process-wide ``rand()``: a native thread
-    that calls ``rand()`` during a build changes its regions. The gRPC threads an in-process Ray
-    leaves behind (``tests/test_collectors.py`` starts one) do, which made this test fail in 2
-    of 3 fresh-clone CI runs on 2026-12-17 when it built in the pytest process
-    (docs/BENCHMARKS.md, "METIS hierarchy").
+    Fresh processes, so that nothing earlier tests left in this one (threads, RNG states) can
+    make two builds agree or differ. Until 2026-12-17 METIS ran in the caller's process and this
+    test, then building in the pytest process, failed in 2 of 3 fresh-clone CI runs: gRPC threads
+    left by the Ray tests call libc's ``rand()``, which METIS draws from. METIS now runs in a
+    helper process (``tests/test_metis_process.py`` shows a ``rand()`` thread no longer matters).
     """
     import subprocess
     import sys

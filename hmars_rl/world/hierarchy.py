@@ -12,8 +12,9 @@ it still leaves is merged into the neighbouring region it shares the most edges 
 map and parameters (seed included) give the same regions, and a built hierarchy can be cached
 on disk, keyed by the map's fingerprint and the parameters.
 
-One limit: the bundled METIS draws from libc's process-wide ``rand()``, so a native thread that
-calls ``rand()`` during a build (gRPC's, after an in-process Ray) changes its regions
+METIS runs in a helper process (:mod:`~hmars_rl.world.metis_process`): the bundled METIS draws
+from libc's process-wide ``rand()``, and in the caller's process a native thread that calls
+``rand()`` during a build (gRPC's, after an in-process Ray) would change its regions
 (docs/BENCHMARKS.md, "METIS hierarchy").
 """
 
@@ -29,11 +30,11 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
-import pymetis
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components, shortest_path
 
 from hmars_rl.errors import ConfigError, MapError
+from hmars_rl.world import metis_process
 from hmars_rl.world.grid import GridMap
 
 log = logging.getLogger(__name__)
@@ -227,22 +228,25 @@ class _Edges:
         return sp.csr_matrix((data, self.dst[keep], indptr), shape=(self.n, self.n))
 
 
-def _metis(graph: sp.csr_matrix, k: int, seed: int) -> np.ndarray:
-    """METIS part id per vertex of a connected graph, ``k`` contiguous parts (some may be empty)."""
-    n = graph.shape[0]
-    if k <= 1:
-        return np.zeros(n, dtype=np.int64)
-    if k >= n:
-        return np.arange(n, dtype=np.int64)
-    dtype = pymetis.zero_copy_dtype()
-    adjacency = pymetis.CSRAdjacency(graph.indptr.astype(dtype), graph.indices.astype(dtype))
-    try:
-        result = pymetis.part_graph(k, adjacency=adjacency, options=pymetis.Options(contig=1, seed=seed))
-    except RuntimeError as exc:
-        # METIS can refuse contiguity on awkward small graphs; the fragment merge restores it.
-        log.debug("METIS contig=1 failed (%s); retrying without contiguity", exc)
-        result = pymetis.part_graph(k, adjacency=adjacency, options=pymetis.Options(seed=seed))
-    return np.asarray(result.vertex_part, dtype=np.int64)
+def _metis(graphs: Sequence[tuple[sp.csr_matrix, int]], seed: int) -> list[np.ndarray]:
+    """METIS part id per vertex of each connected graph, ``k`` contiguous parts each (some may be
+    empty). The partitions run in the METIS helper process (:mod:`~hmars_rl.world.metis_process`),
+    one batch for all of them: there, no other thread can change METIS's draws."""
+    out: list[np.ndarray | None] = []
+    jobs, slots = [], []
+    for graph, k in graphs:
+        n = graph.shape[0]
+        if k <= 1:
+            out.append(np.zeros(n, dtype=np.int64))
+        elif k >= n:
+            out.append(np.arange(n, dtype=np.int64))
+        else:
+            slots.append(len(out))
+            out.append(None)
+            jobs.append((graph.indptr, graph.indices, int(k), seed))
+    for slot, part in zip(slots, metis_process.parts(jobs) if jobs else []):
+        out[slot] = part
+    return out
 
 
 def _merge_fragments(part: np.ndarray, edges: _Edges, allowed: np.ndarray) -> np.ndarray:
@@ -308,10 +312,10 @@ def _partition_within(
     starts = np.concatenate([[0], np.cumsum(sizes)])
     offsets = np.concatenate([[0], np.cumsum(share)])
     part = np.empty(graph.shape[0], dtype=np.int64)
-    for k in range(n_parents):  # one METIS call per parent region: cheap next to the cells
-        cells = order[starts[k] : starts[k + 1]]
-        local = _metis(graph[cells][:, cells].tocsr(), int(share[k]), seed)
-        part[cells] = offsets[k] + local
+    cells = [order[starts[k] : starts[k + 1]] for k in range(n_parents)]
+    local = _metis([(graph[c][:, c].tocsr(), int(share[k])) for k, c in enumerate(cells)], seed)
+    for k in range(n_parents):
+        part[cells[k]] = offsets[k] + local[k]
     return part
 
 
@@ -425,7 +429,7 @@ def _build(grid: GridMap, counts: list[int], seed: int) -> Hierarchy:
     for total in counts:
         t0 = time.perf_counter()
         if parent_of_cell is None:
-            raw = _metis(graph, total, seed)
+            (raw,) = _metis([(graph, total)], seed)
             allowed = np.ones(edges.src.size, dtype=bool)
         else:
             raw = _partition_within(graph, parent_of_cell, levels[-1].n_regions, total, seed)
