@@ -102,6 +102,30 @@ def test_a_dead_helper_is_named_then_replaced(boston) -> None:
     assert metis_process._helper is not first and digest(again[0]) == digest(expected[0])
 
 
+def test_a_helper_that_dies_on_a_request_is_replaced_once(boston, monkeypatch) -> None:
+    g = boston.graph
+    job = [(g.indptr, g.indices, 5, 0)]
+    expected = metis_process.parts(job)
+    dead = metis_process._helper
+    dead.proc.kill()
+    dead.proc.wait()
+    monkeypatch.setattr(dead.proc, "poll", lambda: None)  # seen alive: the death shows on the request
+    again = metis_process.parts(job)
+    assert metis_process._helper is not dead and digest(again[0]) == digest(expected[0])
+    monkeypatch.undo()
+
+    calls = []
+
+    def always_dies(self, jobs):
+        calls.append(1)
+        raise metis_process.MetisProcessDied("died on purpose")
+
+    monkeypatch.setattr(metis_process.MetisProcess, "parts", always_dies)
+    with pytest.raises(metis_process.MetisProcessDied, match="died on purpose"):
+        metis_process.parts(job)
+    assert len(calls) == 2
+
+
 def _helper_in_forked_child(indptr: np.ndarray, indices: np.ndarray) -> tuple[int, str]:
     (part,) = metis_process.parts([(indptr, indices, 9, 1)])
     return metis_process._helper.proc.pid, digest(part)
@@ -125,3 +149,16 @@ def test_close_helper_ends_the_process(boston) -> None:
     proc = metis_process._helper.proc
     metis_process.close_helper()
     assert proc.wait(timeout=10) == 0 and metis_process._helper is None
+
+
+def test_ctrl_c_is_left_to_the_parent(boston) -> None:
+    """Ctrl-C signals the whole process group; the helper must not die (or print) on it."""
+    import signal
+
+    g = boston.graph
+    job = [(g.indptr, g.indices, 6, 0)]
+    before = metis_process.parts(job)  # answered: the child has set its handler
+    helper = metis_process._helper
+    helper.proc.send_signal(signal.SIGINT)
+    assert digest(metis_process.parts(job)[0]) == digest(before[0])
+    assert metis_process._helper is helper and helper.alive

@@ -7,10 +7,10 @@ hierarchy"). This module runs every partition in one long-lived child process th
 else, so the same graph, part count and seed give the same parts whatever the caller's threads do.
 
 The child is this file run as a script. It imports only numpy and pymetis (no torch, no package
-import), so it starts in a fraction of a second, once per process that builds a hierarchy; it
-exits when its parent closes the pipe or dies. Requests and replies are pickled frames on its
-stdin and stdout, a batch of partitions per request. A forked child of the caller starts a helper
-of its own (the pipes are the parent's).
+import), so it starts in a fraction of a second, once per process that builds a hierarchy. It
+exits when its parent closes the pipe or dies, and leaves Ctrl-C to the parent. Requests and
+replies are pickled frames on its stdin and stdout, a batch of partitions per request. A forked
+child of the caller starts a helper of its own (the pipes are the parent's).
 """
 
 from __future__ import annotations
@@ -75,6 +75,10 @@ class MetisProcessError(RuntimeError):
     """The helper process died or answered with an error."""
 
 
+class MetisProcessDied(MetisProcessError):
+    """The helper process stopped before it answered."""
+
+
 class MetisProcess:
     """One helper process and the pipes to it; :meth:`parts` runs a batch of partitions there."""
 
@@ -99,7 +103,7 @@ class MetisProcess:
                 return payload
             if status == "died":
                 code = self.proc.poll()
-                raise MetisProcessError(f"the METIS helper process (pid {self.proc.pid}) stopped: {payload}"
+                raise MetisProcessDied(f"the METIS helper process (pid {self.proc.pid}) stopped: {payload}"
                                         + ("" if code is None else f"; exit status {code}"))
             raise MetisProcessError(f"METIS failed in the helper process: {payload}")
 
@@ -126,23 +130,38 @@ _helper_lock = threading.Lock()
 
 
 def parts(jobs: Sequence[Job]) -> list[np.ndarray]:
-    """Run ``jobs`` in this process's METIS helper (started on first use, restarted if it died);
-    one part-id array per job, in order."""
+    """Run ``jobs`` in this process's METIS helper (started on first use); one part-id array per
+    job, in order. A helper found dead, or that dies on these jobs, is replaced and the jobs are
+    sent once more; a second death is raised (:class:`MetisProcessDied`)."""
+    helper = _current_helper()
+    try:
+        return helper.parts(jobs)
+    except MetisProcessDied as exc:
+        log.warning("%s; starting another and sending the partitions again", exc)
+        _discard(helper)
+        return _current_helper().parts(jobs)
+
+
+def _current_helper() -> MetisProcess:
     global _helper
     with _helper_lock:
         if _helper is None or not _helper.alive:
             _helper = MetisProcess()
-        helper = _helper
-    return helper.parts(jobs)
+        return _helper
+
+
+def _discard(helper: MetisProcess) -> None:
+    global _helper
+    with _helper_lock:
+        if _helper is helper:
+            _helper = None
+    helper.close()
 
 
 def close_helper() -> None:
     """Stop this process's METIS helper, if any (the next :func:`parts` starts a new one)."""
-    global _helper
-    with _helper_lock:
-        helper, _helper = _helper, None
-    if helper is not None:
-        helper.close()
+    if _helper is not None:
+        _discard(_helper)
 
 
 def _forget_inherited_helper() -> None:
@@ -169,6 +188,10 @@ def serve(inp, out) -> None:
 
 
 def _main() -> None:
+    import signal
+
+    # Ctrl-C reaches the whole process group: the parent handles it, and its exit ends this loop.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     # The protocol owns the original stdout; anything the C library prints goes to stderr.
     out = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)
