@@ -50,22 +50,36 @@ def part_graph(indptr: np.ndarray, indices: np.ndarray, k: int, seed: int) -> np
     return np.asarray(result.vertex_part, dtype=np.int64)
 
 
-def _write_frame(stream, obj) -> None:
+def _write_frame(fd: int, obj) -> None:
+    # Unbuffered, straight to the descriptor: a forked copy of this process holds no half-written
+    # frame to flush into the helper's input when it drops the parent's pipes.
     data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-    stream.write(_HEADER.pack(len(data)))
-    stream.write(data)
-    stream.flush()
+    for part in (_HEADER.pack(len(data)), data):
+        view, done = memoryview(part), 0
+        while done < len(view):
+            done += os.write(fd, view[done:])
 
 
-def _read_frame(stream):
-    """The next object on ``stream``, or ``None`` at a clean end of stream."""
-    head = stream.read(_HEADER.size)
+def _read_exact(fd: int, size: int) -> bytes:
+    parts, left = [], size
+    while left:
+        chunk = os.read(fd, min(left, 1 << 24))
+        if not chunk:
+            break
+        parts.append(chunk)
+        left -= len(chunk)
+    return b"".join(parts)
+
+
+def _read_frame(fd: int):
+    """The next object on ``fd``, or ``None`` at a clean end of stream."""
+    head = _read_exact(fd, _HEADER.size)
     if not head:
         return None
     if len(head) != _HEADER.size:
         raise EOFError("truncated frame header")
     (size,) = _HEADER.unpack(head)
-    data = stream.read(size)
+    data = _read_exact(fd, size)
     if len(data) != size:
         raise EOFError(f"truncated frame: {len(data)} of {size} bytes")
     return pickle.loads(data)
@@ -86,14 +100,15 @@ class MetisProcess:
         # One BLAS thread: the child does no linear algebra, and fewer threads is less to go wrong.
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
         self.proc = subprocess.Popen([sys.executable, os.path.abspath(__file__), "--serve"],
-                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, bufsize=0)
         self.lock = threading.Lock()
 
     def parts(self, jobs: Sequence[Job]) -> list[np.ndarray]:
         with self.lock:
             try:
-                _write_frame(self.proc.stdin, [(np.asarray(p), np.asarray(i), int(k), int(s)) for p, i, k, s in jobs])
-                reply = _read_frame(self.proc.stdout)
+                _write_frame(self.proc.stdin.fileno(),
+                             [(np.asarray(p), np.asarray(i), int(k), int(s)) for p, i, k, s in jobs])
+                reply = _read_frame(self.proc.stdout.fileno())
             except (OSError, EOFError, pickle.UnpicklingError) as exc:
                 reply = ("died", f"{type(exc).__name__}: {exc}")
             if reply is None:
@@ -174,7 +189,7 @@ atexit.register(close_helper)
 os.register_at_fork(after_in_child=_forget_inherited_helper)
 
 
-def serve(inp, out) -> None:
+def serve(inp: int, out: int) -> None:
     """The helper's loop: a batch of jobs in, ``("ok", parts)`` or ``("error", text)`` out."""
     while True:
         jobs = _read_frame(inp)
@@ -193,9 +208,9 @@ def _main() -> None:
     # Ctrl-C reaches the whole process group: the parent handles it, and its exit ends this loop.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     # The protocol owns the original stdout; anything the C library prints goes to stderr.
-    out = os.fdopen(os.dup(1), "wb")
+    out = os.dup(1)
     os.dup2(2, 1)
-    serve(sys.stdin.buffer, out)
+    serve(0, out)
 
 
 if __name__ == "__main__":
