@@ -99,7 +99,9 @@ class MetisProcess:
     def __init__(self) -> None:
         # One BLAS thread: the child does no linear algebra, and fewer threads is less to go wrong.
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-        self.proc = subprocess.Popen([sys.executable, os.path.abspath(__file__), "--serve"],
+        # -P: the script's folder (this package's) does not lead the child's sys.path, so none of
+        # its modules can shadow one that numpy or pymetis imports.
+        self.proc = subprocess.Popen([sys.executable, "-P", os.path.abspath(__file__), "--serve"],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, bufsize=0)
         self.lock = threading.Lock()
 
@@ -214,8 +216,6 @@ def _main() -> None:
 
 
 if __name__ == "__main__":
-    # Run as a script, this file's folder leads sys.path; its modules must not shadow others.
-    sys.path.pop(0)
     if sys.argv[1:] != ["--serve"]:
         raise SystemExit("usage: metis_process.py --serve (started by hmars_rl.world.metis_process)")
     _main()
