@@ -79,6 +79,21 @@ def bench_case(name: str, levels: int, repeats: int) -> dict:
     }
 
 
+def helper_start_s(repeats: int) -> float:
+    """Median time of a METIS helper's first partition (a 4-cycle in 2 parts), the process start
+    included: what the first build of a process pays on top (hmars_rl.world.metis_process)."""
+    from hmars_rl.world import metis_process
+
+    ring = (np.array([0, 2, 4, 6, 8]), np.array([1, 3, 0, 2, 1, 3, 0, 2]), 2, 0)
+    times = []
+    for _ in range(repeats):
+        metis_process.close_helper()
+        t = time.perf_counter()
+        metis_process.parts([ring])
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
 def machine() -> dict:
     return {
         "python": platform.python_version(),
@@ -97,6 +112,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, help="write the results here")
     args = ap.parse_args(argv)
     cases = args.case or list(DEFAULT_CASES)
+    start = helper_start_s(args.repeats)
+    print(f"METIS helper start (first partition of a new helper): {start:.3f} s")
     rows = []
     header = f"{'map':<16} {'L':>1} {'cells':>8} {'regions':>12} {'edge cut':>15} {'total s':>8} {'metis s':>8} {'rest s':>7}  stages"
     print(header)
@@ -113,7 +130,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        payload = {"benchmark": "build_hierarchy", "repeats": args.repeats, "machine": machine(), "results": rows}
+        payload = {"benchmark": "build_hierarchy", "repeats": args.repeats, "machine": machine(),
+                   "helper_start_s": round(start, 3), "results": rows}
         args.json.write_text(json.dumps(payload, indent=2) + "\n")
         print(f"wrote {args.json}", file=sys.stderr)
     return 0
