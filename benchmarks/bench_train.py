@@ -20,6 +20,10 @@ ceiling is the env-steps/s of an iteration that did nothing but that arithmetic 
 and matrix products in bfloat16 (this machine's CPU has AMX-BF16). It measures speed only: the
 training code does not use it, and whether a team trained so learns as well is not measured here.
 
+``--threads 1 --layouts process:1:async`` is the fastest layout on this 2-core machine: the learner's
+update on one core while one worker collects the next rollout on the other (one update old;
+"Collection backends" in docs/BENCHMARKS.md).
+
 ``--envs 32 64 128`` times each layout at each number of environments per rollout
 (``train.ppo.envs``; by default the config's): the rollout's networks see larger batches and the
 region update's sample cap (``ppo.region_samples``) is shared by more env-steps.
@@ -90,6 +94,9 @@ def main() -> None:
     ap.add_argument("--flops", action="store_true", help="also count the arithmetic of an iteration (direct layouts)")
     ap.add_argument("--autocast-update", action="store_true",
                     help="run each update under bfloat16 autocast (a speed probe; see the module docstring)")
+    ap.add_argument("--threads", type=int, default=None,
+                    help="the learner's torch threads (default: the config's train.threads); with one, "
+                         "process:1:async puts the update and the rollout on a core each")
     ap.add_argument("--envs", type=int, nargs="+", default=None,
                     help="environments per rollout to time each layout at (default: the config's train.ppo.envs)")
     args = ap.parse_args()
@@ -106,6 +113,10 @@ def main() -> None:
     from hmars_rl.trainers.train import build_policy
 
     exp = load_config(args.config)
+    if args.threads is not None:
+        if args.threads < 1:
+            ap.error(f"--threads: need at least 1, got {args.threads}")
+        exp.train.threads = args.threads
     torch.set_num_threads(exp.train.threads)
     torch.set_flush_denormal(True)
     worlds = make_worlds(exp.env, exp.train.train_maps)

@@ -228,7 +228,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     steps = args.steps or (ev.steps if ev else 300)
     report = evaluate(env, args.checkpoint, maps=args.map, n_maps=args.episodes, steps=steps,
                       heldout_seed=ev.heldout_seed if ev else 100000, workers=args.workers, greedy=args.greedy,
-                      temperature=args.temperature, repeats=args.repeats,
+                      temperature=args.temperature, region_temperature=args.region_temperature, repeats=args.repeats,
                       planners=args.planners, progress=not args.quiet)
     if report["summary"]:
         print(format_table(report["summary"]))
@@ -291,6 +291,8 @@ def _add_learning_parsers(sub) -> None:
                    help="the learned team takes its most probable choices (default: sampled, seeded per episode)")
     p.add_argument("--temperature", type=float, default=1.0,
                    help="temperature of the learned team's sampled choices (default 1: the policy as trained)")
+    p.add_argument("--region-temperature", type=float, default=None,
+                   help="temperature of its region choices alone (default: --temperature)")
     p.add_argument("--planners", nargs="+", default=["learned", "hmars", "oracle"],
                    help="what to play: learned (the checkpoint) and any tabular planner")
     p.add_argument("--quiet", action="store_true")

@@ -81,6 +81,34 @@ def test_masks_are_never_violated_in_a_rollout(team):
         core.step(act.action)
 
 
+def test_a_region_temperature_of_zero_takes_the_most_probable_regions_and_leaves_the_moves_sampled(team):
+    from hmars_rl.policies.region import masked_logits, pool_by_world
+    from hmars_rl.policies.team import region_mask, region_pools
+
+    core, policy = team
+    core.reset(seed=0)
+    ctl = TeamController(policy, core, seed=1, region_temperature=0.0)
+    assert ctl.temperature == 1.0 and ctl.region_temperature == 0.0
+    ids_of = {g: ids for g, ids in ctl.slices.items()}
+    b_of = {g: torch.arange(core.B).repeat_interleave(len(ids)) for g, ids in ids_of.items()}
+    images = {g: core.region_inputs(b_of[g], ids.repeat(core.B)) for g, ids in ids_of.items()}
+    act = ctl.act()
+    assert bool(act.due.all())  # the first step: every agent chooses
+    for g, ids in ids_of.items():
+        b, net = b_of[g], policy.groups[g].region
+        with torch.no_grad():
+            logits = pool_by_world(net.pixel_logits(images[g]), core.world_of_env[b], region_pools(core))
+        best = masked_logits(logits, region_mask(core)[b]).argmax(-1).view(core.B, len(ids))
+        assert torch.equal(act.goal[:, ids], best)
+    moves = [TeamController(policy, core, seed=s, region_temperature=0.0) for s in (1, 2)]
+    core.reset(seed=0)
+    first = moves[0].act().action
+    core.reset(seed=0)
+    assert not torch.equal(first, moves[1].act().action)  # the moves are still drawn, seed by seed
+    with pytest.raises(ValueError, match="region_temperature: must be >= 0, got -1"):
+        TeamController(policy, core, region_temperature=-1.0)
+
+
 def small_regions(core):
     return core.world_n_regions[core.world_of_env][:, None]
 

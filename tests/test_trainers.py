@@ -223,3 +223,24 @@ def test_mix_levels_takes_one_level_of_one_group_from_the_donor_and_refuses_what
     odd = save_checkpoint(tmp_path / "odd.pt", {k: v for k, v in other.items() if k != "versions"})
     with pytest.raises(CheckpointError, match="different team specs"):
         mix_levels(final, odd, ["cell"])
+
+
+def test_a_soup_is_the_elementwise_mean_of_the_teams_and_refuses_other_specs(straight, tmp_path):
+    from hmars_rl.trainers.checkpoint import average_policies
+
+    final, clone = straight["checkpoint"], Path(straight["run"]) / "imitation.pt"
+    a, b = load_checkpoint(final)["policy"], load_checkpoint(clone)["policy"]
+    soup = average_policies([final, clone])
+    path = save_checkpoint(tmp_path / "soup.pt", {k: v for k, v in soup.items() if k != "versions"})
+    state = load_policy(path).state_dict()
+    assert any(not torch.equal(a[k], b[k]) for k in a)  # MAPPO changed the weights: the mean is not either team
+    for k in a:
+        torch.testing.assert_close(state[k], (a[k] + b[k]) / 2, rtol=0, atol=1e-7)
+    assert soup["counters"]["averaged_from"] == [str(final), str(clone)] and "trainer" not in soup
+    with pytest.raises(CheckpointError, match="at least two"):
+        average_policies([final])
+    other = load_checkpoint(clone)
+    other["spec"]["window"] += 2
+    odd = save_checkpoint(tmp_path / "odd.pt", {k: v for k, v in other.items() if k != "versions"})
+    with pytest.raises(CheckpointError, match="different team specs"):
+        average_policies([final, odd])

@@ -107,7 +107,7 @@ train:                      # `make train`: imitation of tabular H-MARS, then MA
     critic_warmup_iterations: 3
     train_levels: both
     region_samples: 512
-  collector:                # where rollouts are collected (docs/SCALING.md); direct is fastest on 2 cores
+  collector:                # where rollouts are collected (docs/SCALING.md); direct is the fastest sync layout on 2 cores
     backend: direct         # direct | process | ray
     num_collectors: 1
     sync: true

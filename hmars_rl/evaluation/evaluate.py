@@ -40,14 +40,14 @@ _CACHE: dict = {}
 
 def _episode(args: tuple) -> dict:
     """One episode in a worker: (env_config, map name or None, map offset, planner, seed, steps, checkpoint,
-    temperature of the learned team's choices, 0 for greedy)."""
+    temperature of the learned team's choices, 0 for greedy, and of its region choices, None for the same)."""
     import torch
 
     torch.set_num_threads(1)
     from hmars_rl.evaluation.episode import run_episode
 
-    env_config, map_name, offset, planner_name, seed, steps, checkpoint, temperature = args
-    core, planner = episode_setup(*args)
+    env_config, map_name, offset, planner_name, seed, steps, checkpoint, temperature, region_temperature = args
+    core, planner = episode_setup(*args[:-1], region_temperature=region_temperature)
     t0 = time.perf_counter()
     log = run_episode(core, planner, seed=seed, max_steps=steps)
     return {"map": map_name or f"procedural+{offset}", "planner": planner_name, "seed": seed,
@@ -55,7 +55,8 @@ def _episode(args: tuple) -> dict:
 
 
 def episode_setup(env_config: EnvConfig, map_name: Optional[str], offset: int, planner_name: str, seed: int,
-                  steps: int, checkpoint: Optional[str], temperature: float):
+                  steps: int, checkpoint: Optional[str], temperature: float, *,
+                  region_temperature: Optional[float] = None):
     """The batch-1 core and the attached planner of one evaluation episode (the arguments of
     :func:`_episode`), for :func:`run_episode`; the world is cached per process."""
     import hmars_rl.planning.registry  # noqa: F401
@@ -67,7 +68,7 @@ def episode_setup(env_config: EnvConfig, map_name: Optional[str], offset: int, p
     cfg = dataclasses.replace(env_config, max_steps=steps, seed=seed)
     core = SearchCore(cfg, [world], 1)
     params = {"checkpoint": checkpoint, "paths": False, "greedy": temperature == 0, "temperature": temperature or 1.0,
-              "seed": seed} if planner_name == "learned" else {}
+              "region_temperature": region_temperature, "seed": seed} if planner_name == "learned" else {}
     planner = make_planner(planner_name, cfg, **params)
     if hasattr(planner, "attach"):
         planner.attach(core, 0)
@@ -143,8 +144,8 @@ def compare_to_first(episodes: list[dict], checkpoints: Sequence[str]) -> dict:
 
 def evaluate(env_config: EnvConfig, checkpoint: str | Sequence[str], *, maps: Optional[Sequence[str]] = None,
              n_maps: int = 50, heldout_seed: int = 100000, steps: int = 300, planners: Sequence[str] = EVAL_PLANNERS,
-             workers: int = 2, greedy: bool = False, temperature: float = 1.0, repeats: int = 1,
-             progress: bool = True) -> dict:
+             workers: int = 2, greedy: bool = False, temperature: float = 1.0,
+             region_temperature: Optional[float] = None, repeats: int = 1, progress: bool = True) -> dict:
     """Evaluate ``checkpoint`` on named maps (``maps``, one episode each per seed 0..n_maps-1) or on
     ``n_maps`` held-out procedural maps (map seeds ``heldout_seed + i``, episode seeds
     ``i + n_maps * j`` for ``j < repeats``: other mines and choices on the same map).
@@ -157,6 +158,8 @@ def evaluate(env_config: EnvConfig, checkpoint: str | Sequence[str], *, maps: Op
         (seeded by the episode seed): the argmax of a cloned policy can lock into a loop, and
         the shipped checkpoint defuses fewer mines greedy than sampled (docs/BENCHMARKS.md).
     :param temperature: of the learned team's sampled choices (1: the policy as trained).
+    :param region_temperature: of its region choices alone (default: ``temperature``; ignored when
+        greedy).
     :param repeats: episodes per procedural map; the ratios' bootstrap resamples maps, each with
         all its episodes, and the paired differences' interval is over maps.
     """
@@ -167,15 +170,17 @@ def evaluate(env_config: EnvConfig, checkpoint: str | Sequence[str], *, maps: Op
     if repeats < 1 or (maps and repeats != 1):
         raise ConfigError(f"repeats: {repeats} episodes per procedural map; must be >= 1, and 1 with named maps "
                           f"(their --episodes are already seeds per map), got maps {list(maps or [])}")
-    if not temperature > 0:
-        raise ConfigError(f"temperature: must be > 0 (greedy is the argmax), got {temperature}")
+    for name, t in (("temperature", temperature), ("region_temperature", region_temperature)):
+        if t is not None and not t > 0:
+            raise ConfigError(f"{name}: must be > 0 (greedy is the argmax), got {t}")
     if maps:
         episodes = [(env_config, m, 0, s) for m in maps for s in range(n_maps)]
     else:
         held = dataclasses.replace(env_config, map=dataclasses.replace(env_config.map, seed=heldout_seed))
         episodes = [(held, None, i, i + n_maps * j) for i in range(n_maps) for j in range(repeats)]
     t = 0.0 if greedy else float(temperature)
-    jobs = [(env, m, off, p, s, steps, c, t) for env, m, off, s in episodes for p, c in runs]
+    rt = None if greedy or region_temperature is None else float(region_temperature)
+    jobs = [(env, m, off, p, s, steps, c, t, rt) for env, m, off, s in episodes for p, c in runs]
     with cf.ProcessPoolExecutor(max_workers=workers) as pool:
         played = list(tqdm(pool.map(_episode, jobs), total=len(jobs), desc="eval", disable=not progress))
     for job, ep in zip(jobs, played):

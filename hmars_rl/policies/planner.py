@@ -33,6 +33,8 @@ class LearnedPlanner(Planner):
     :param greedy: take the most probable region and action (default) instead of sampling.
     :param temperature: when not greedy, sample from ``softmax(logits / temperature)`` (1: the
         policy as trained).
+    :param region_temperature: when not greedy, that of the region choices alone (default:
+        ``temperature``).
     :param seed: seed of the sampling generator.
     :param paths: compute the phase-2 path to the goal region (for guidance: a walk down the
         world's cached distance field of that region); without, ``path`` is the agent's cell
@@ -40,9 +42,11 @@ class LearnedPlanner(Planner):
     """
 
     def __init__(self, env_config: EnvConfig, *, checkpoint: Optional[str] = None, policy: Any = None,
-                 greedy: bool = True, temperature: float = 1.0, seed: int = 0, paths: bool = True, **params: Any):
+                 greedy: bool = True, temperature: float = 1.0, region_temperature: Optional[float] = None,
+                 seed: int = 0, paths: bool = True, **params: Any):
         if params:
             raise ConfigError(f"planner.learned: unknown parameter(s) {sorted(params)} (known: checkpoint, policy, greedy, temperature, "
+                              "region_temperature, "
                               "seed, paths)")
         if policy is None:
             if checkpoint is None:
@@ -50,11 +54,14 @@ class LearnedPlanner(Planner):
             from hmars_rl.trainers.train import load_policy
 
             policy = load_policy(checkpoint)
-        if not temperature > 0:
-            raise ConfigError(f"planner.learned: temperature must be > 0 (greedy=true is the argmax), got {temperature}")
-        super().__init__(env_config, checkpoint=checkpoint, greedy=greedy, temperature=temperature, seed=seed)
+        for name, t in (("temperature", temperature), ("region_temperature", region_temperature)):
+            if t is not None and not t > 0:
+                raise ConfigError(f"planner.learned: {name} must be > 0 (greedy=true is the argmax), got {t}")
+        super().__init__(env_config, checkpoint=checkpoint, greedy=greedy, temperature=temperature,
+                         region_temperature=region_temperature, seed=seed)
         self.policy = policy.eval()
         self.greedy, self.temperature, self.seed, self.paths = bool(greedy), float(temperature), int(seed), bool(paths)
+        self.region_temperature = None if region_temperature is None else float(region_temperature)
         self._ctl = None
         self._core = None
 
@@ -68,7 +75,8 @@ class LearnedPlanner(Planner):
             raise ConfigError(f"planner.learned: the checkpoint's team {self.policy.spec} does not match this "
                               f"simulator's {TeamSpec.of(core)}")
         self._core = core
-        self._ctl = TeamController(self.policy, core, seed=self.seed, greedy=self.greedy, temperature=self.temperature)
+        self._ctl = TeamController(self.policy, core, seed=self.seed, greedy=self.greedy, temperature=self.temperature,
+                                   region_temperature=self.region_temperature)
         return self
 
     def plan(self, view: PlannerView) -> dict[str, Decision]:

@@ -167,13 +167,17 @@ class TeamController:
     """Runs a :class:`TeamPolicy` in a :class:`SearchCore`: region options, then cell moves."""
 
     def __init__(self, policy: TeamPolicy, core: SearchCore, *, seed: int = 0, greedy: bool = False,
-                 temperature: float = 1.0):
+                 temperature: float = 1.0, region_temperature: Optional[float] = None):
         """:param temperature: of the sampled choices (1: the policy as trained, which MAPPO's rollouts
-        need; below 1 nearer its most probable choices); ``greedy`` is temperature 0."""
-        if not temperature >= 0:
-            raise ValueError(f"temperature: must be >= 0, got {temperature}")
+        need; below 1 nearer its most probable choices); ``greedy`` is temperature 0.
+        :param region_temperature: of the region choices alone (default: ``temperature``); the cell
+        moves keep ``temperature``."""
+        for name, t in (("temperature", temperature), ("region_temperature", region_temperature)):
+            if t is not None and not t >= 0:
+                raise ValueError(f"{name}: must be >= 0, got {t}")
         self.policy, self.core = policy, core
         self.temperature = 0.0 if greedy else float(temperature)
+        self.region_temperature = self.temperature if greedy or region_temperature is None else float(region_temperature)
         self.options = Options(core, policy.cfg.option_timeout)
         self.pools = region_pools(core)
         self.generator = torch.Generator(device=core.device)
@@ -203,7 +207,7 @@ class TeamController:
                 logits = pool_by_world(net.pixel_logits(images[rows]), core.world_of_env[b], self.pools)
                 shared = self.shared_draws and g == "humans"
                 uniform = torch.rand(B, generator=self.generator)[b] if shared else None  # one number per env
-                choice, lp = sample(masked_logits(logits, rmask[b]), self.generator, self.temperature, uniform)
+                choice, lp = sample(masked_logits(logits, rmask[b]), self.generator, self.region_temperature, uniform)
                 goal[b, a], goal_logp[b, a] = choice, lp
             self.options.start(due, goal)
         window, mask = core.observe_windows()

@@ -135,3 +135,23 @@ def mix_levels(base: str | Path, donor: str | Path, take: list[str]) -> dict[str
         state.update({k: b["policy"][k] for k in keys})
     counters = dict(a["counters"], mixed_from={"base": str(base), "donor": str(donor), "take": list(take)})
     return {**{k: v for k, v in a.items() if k != "versions"}, "policy": state, "counters": counters}
+
+
+def average_policies(paths: list[str | Path]) -> dict[str, Any]:
+    """The payload of the first checkpoint of ``paths`` with every floating-point tensor of the team
+    replaced by its mean over all of them: a uniform "model soup" (Wortsman et al., 2022) of runs
+    fine-tuned from one clone, whose weights lie in one basin. The counters record the parts."""
+    if len(paths) < 2:
+        raise CheckpointError(f"average_policies: needs at least two checkpoints, got {len(paths)}")
+    first, *rest = [load_checkpoint(p) for p in paths]
+    for path, other in zip(paths[1:], rest):
+        if other["spec"] != first["spec"]:
+            raise CheckpointError(f"{paths[0]} and {path} hold different team specs: {first['spec']} and {other['spec']}")
+        if other["policy"].keys() != first["policy"].keys():
+            raise CheckpointError(f"{paths[0]} and {path} hold different networks")
+    state = {}
+    for k, v in first["policy"].items():
+        stack = [v] + [o["policy"][k] for o in rest]
+        state[k] = torch.stack(stack).double().mean(0).to(v.dtype) if v.is_floating_point() else v
+    counters = dict(first["counters"], averaged_from=[str(p) for p in paths])
+    return {**{k: v for k, v in first.items() if k not in ("versions", "trainer")}, "policy": state, "counters": counters}
