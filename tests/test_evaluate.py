@@ -185,6 +185,10 @@ def test_repeats_play_each_held_out_map_with_other_seeds_and_are_refused_on_name
     report = evaluate(env, "unused.pt", n_maps=2, repeats=2, steps=3, planners=["random"], workers=1, progress=False)
     played = sorted((e["map"], e["seed"]) for e in report["episodes"])
     assert played == [("procedural+0", 0), ("procedural+0", 2), ("procedural+1", 1), ("procedural+1", 3)]
+    assert report["sampling"] == {"temperature": 1.0, "region_temperature": 1.0}
+    tempered = evaluate(env, "unused.pt", n_maps=1, steps=2, planners=["random"], workers=1, progress=False,
+                        temperature=0.5, region_temperature=2.0)
+    assert tempered["sampling"] == {"temperature": 0.5, "region_temperature": 2.0}
     with pytest.raises(ConfigError, match="repeats: 2"):
         evaluate(env, "unused.pt", maps=["Boston_0_256"], n_maps=1, repeats=2, planners=["random"], workers=1)
 

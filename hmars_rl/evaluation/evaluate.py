@@ -186,9 +186,11 @@ def evaluate(env_config: EnvConfig, checkpoint: str | Sequence[str], *, maps: Op
     for job, ep in zip(jobs, played):
         ep["checkpoint"] = job[6] if job[3] == "learned" else None
         ep["unit"] = f"{ep['map']}#{ep['seed']}" if maps else ep["map"]
+    # the learned team's sampling, so that files of one checkpoint at several temperatures say which is which
+    head = {"steps": steps, "sampling": {"temperature": t, "region_temperature": t if rt is None else rt}}
     if len(checkpoints) == 1:
-        return {"steps": steps, "episodes": played, "summary": summarise(played)}
-    return {"steps": steps, "episodes": played, **summarise_seeds(played, checkpoints)}
+        return {**head, "episodes": played, "summary": summarise(played)}
+    return {**head, "episodes": played, **summarise_seeds(played, checkpoints)}
 
 
 def summarise(episodes: list[dict]) -> dict:
