@@ -2,8 +2,15 @@
 they were: train the same config with the code before and after, then compare::
 
     hmars train --config benchmarks/configs/bitcheck.yaml --name bitcheck_after
-    PYTHONPATH=/tmp/before python -m hmars_rl.cli train --config benchmarks/configs/bitcheck.yaml --name bitcheck_before
-    python benchmarks/same_weights.py runs/bitcheck_before/checkpoints/ckpt_2944.pt runs/bitcheck_after/checkpoints/ckpt_2944.pt
+    git worktree add /tmp/before COMMIT      # the code before; copy bitcheck.yaml there if it predates it
+    (cd /tmp/before && PYTHONPATH=/tmp/before /work/main/.venv/bin/python -m hmars_rl.cli train \
+        --config benchmarks/configs/bitcheck.yaml --name bitcheck_before)
+    python benchmarks/same_weights.py /tmp/before/runs/bitcheck_before/checkpoints/ckpt_2944.pt \
+        runs/bitcheck_after/checkpoints/ckpt_2944.pt
+
+Run the code before from its own folder: ``python -m`` puts the current folder first on
+``sys.path``, so from this checkout it would import this checkout's package, whatever
+``PYTHONPATH`` says, and compare the code after with itself.
 
 Prints how many of the policy's tensors are equal and the counters of both; exits 1 when any
 tensor differs (or the two hold different tensors).
