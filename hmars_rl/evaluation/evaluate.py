@@ -170,9 +170,9 @@ def evaluate(env_config: EnvConfig, checkpoint: str | Sequence[str], *, maps: Op
     if repeats < 1 or (maps and repeats != 1):
         raise ConfigError(f"repeats: {repeats} episodes per procedural map; must be >= 1, and 1 with named maps "
                           f"(their --episodes are already seeds per map), got maps {list(maps or [])}")
-    for name, t in (("temperature", temperature), ("region_temperature", region_temperature)):
-        if t is not None and not t > 0:
-            raise ConfigError(f"{name}: must be > 0 (greedy is the argmax), got {t}")
+    from hmars_rl.policies.planner import check_temperatures
+
+    check_temperatures(temperature, region_temperature)
     if maps:
         episodes = [(env_config, m, 0, s) for m in maps for s in range(n_maps)]
     else:

@@ -25,6 +25,13 @@ from hmars_rl.planning.base import Decision, Planner, register
 from hmars_rl.world.grid import MOVES
 
 
+def check_temperatures(temperature: float, region_temperature: Optional[float], where: str = "") -> None:
+    """:class:`ConfigError` unless the sampling temperatures are > 0 (``region_temperature`` may be None)."""
+    for name, t in (("temperature", temperature), ("region_temperature", region_temperature)):
+        if t is not None and not t > 0:
+            raise ConfigError(f"{where}{name}: must be > 0 (greedy is the argmax), got {t}")
+
+
 @register("learned")
 class LearnedPlanner(Planner):
     """A trained :class:`~hmars_rl.policies.team.TeamPolicy` behind the planner interface.
@@ -54,9 +61,7 @@ class LearnedPlanner(Planner):
             from hmars_rl.trainers.train import load_policy
 
             policy = load_policy(checkpoint)
-        for name, t in (("temperature", temperature), ("region_temperature", region_temperature)):
-            if t is not None and not t > 0:
-                raise ConfigError(f"planner.learned: {name} must be > 0 (greedy=true is the argmax), got {t}")
+        check_temperatures(temperature, region_temperature, "planner.learned: ")
         super().__init__(env_config, checkpoint=checkpoint, greedy=greedy, temperature=temperature,
                          region_temperature=region_temperature, seed=seed)
         self.policy = policy.eval()
