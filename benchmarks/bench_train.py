@@ -24,6 +24,9 @@ training code does not use it, and whether a team trained so learns as well is n
 update on one core while one worker collects the next rollout on the other (one update old;
 "Collection backends" in docs/BENCHMARKS.md).
 
+``--from-iteration 60`` times the iterations after the KL's decay (the default's last quarter), in
+which the teacher's logits are computed for the logged KL's one minibatch only.
+
 ``--envs 32 64 128`` times each layout at each number of environments per rollout
 (``train.ppo.envs``; by default the config's): the rollout's networks see larger batches and the
 region update's sample cap (``ppo.region_samples``) is shared by more env-steps.
@@ -97,9 +100,14 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=None,
                     help="the learner's torch threads (default: the config's train.threads); with one, "
                          "process:1:async puts the update and the rollout on a core each")
+    ap.add_argument("--from-iteration", type=int, default=0, metavar="N",
+                    help="number the timed iterations from N: past train.ppo.kl_decay_iterations (60) the KL's "
+                         "weight is 0 and the teacher's logits are computed for one minibatch only")
     ap.add_argument("--envs", type=int, nargs="+", default=None,
                     help="environments per rollout to time each layout at (default: the config's train.ppo.envs)")
     args = ap.parse_args()
+    if args.from_iteration < 0:
+        ap.error(f"--from-iteration: need at least 0, got {args.from_iteration}")
     if args.envs and min(args.envs) < 1:
         ap.error(f"--envs: need positive counts, got {args.envs}")
 
@@ -138,7 +146,7 @@ def main() -> None:
         flops: dict = {}
         try:
             for it in range(args.iterations):
-                out = trainer.iterate(it, lambda k, v, i: logs.__setitem__(k, v))
+                out = trainer.iterate(args.from_iteration + it, lambda k, v, i: logs.__setitem__(k, v))
                 if it == 0:
                     continue
                 sps.append(out["sps"])
@@ -154,6 +162,7 @@ def main() -> None:
             flops.update(matmul_gflops=peak, achieved_update_gflops=flops["update_gflop"] / statistics.median(upd),
                          sps_ceiling=frames / ((flops["rollout_gflop"] + flops["update_gflop"]) / peak))
         rows.append({"layout": layout, "backend": backend, "collectors": n, "sync": sync, "envs": ppo.envs,
+                     "from_iteration": args.from_iteration, "kl_weight": trainer.kl_weight(args.from_iteration),
                      "rollout_steps": ppo.rollout_steps, "epochs": ppo.epochs,
                      "autocast_update": args.autocast_update, "env_steps_per_iteration": frames,
                      "sps_median": statistics.median(sps), "rollout_wait_s_median": statistics.median(roll),

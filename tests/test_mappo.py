@@ -17,7 +17,8 @@ from .test_trainers import tiny
 
 
 def make_trainer(**ppo):
-    exp = tiny("/nonexistent", envs=4, rollout_steps=24, minibatch_size=48, kl_coef=0.0, entropy_coef=0.0,
+    ppo = {"kl_coef": 0.0, **ppo}
+    exp = tiny("/nonexistent", envs=4, rollout_steps=24, minibatch_size=48, entropy_coef=0.0,
                critic_warmup_iterations=1, **ppo)
     core = SearchCore(exp.env, make_worlds(exp.env, 1), exp.train.ppo.envs)
     policy = build_policy(TeamSpec.of(core), exp.train.policy, 0)
@@ -130,3 +131,33 @@ def test_a_linear_learning_rate_anneals_from_the_iteration_counter():
     constant = make_trainer(lr=1e-3, iterations=10)
     constant.update(ro, iteration=9, log=lambda *a: None)
     assert all(g["lr"] == 1e-3 for g in constant.opt.param_groups)
+
+
+def test_once_the_kls_weight_is_0_the_teacher_reads_one_minibatch_and_moves_nothing():
+    """After the KL's decay the teacher only feeds the logged KL: it reads each update's first
+    minibatch, not the whole rollout, and a different teacher leaves the update as it was. While
+    the weight is above 0, the same two teachers give two different updates."""
+    trainers = [make_trainer(kl_coef=0.5, kl_decay_iterations=2) for _ in range(2)]
+    with torch.no_grad():
+        gen = torch.Generator().manual_seed(5)
+        for p in trainers[1].teacher.parameters():
+            p.add_(0.2 * torch.randn(p.shape, generator=gen))
+    ro = trainers[0].collectors.collect()
+    rows: dict[str, int] = {}
+    for g in trainers[0].policy.spec.groups:
+        trainers[0].teacher.groups[g].cell.register_forward_pre_hook(
+            lambda m, args, g=g: rows.__setitem__(g, rows.get(g, 0) + args[0].shape[0]))
+    logged: dict = {}
+    states = []
+    for t in trainers:
+        t.update(ro, iteration=2, log=lambda k, v, i: logged.__setitem__(k, v))
+        states.append(t.policy.state_dict())
+    assert all(torch.equal(v, states[1][k]) for k, v in states[0].items())
+    spec, cfg = trainers[0].policy.spec, trainers[0].cfg
+    for g, n in rows.items():  # one minibatch of steps, each with a window per agent of the group
+        assert 0 < n <= cfg.minibatch_size * len(spec.agents(g)) < ro.window[:, :, spec.agents(g)].shape[:3].numel()
+    assert logged["losses/drones/cell_kl_teacher"] > 0  # still logged, from the one minibatch
+    for t in trainers:
+        t.update(ro, iteration=1, log=lambda *a: None)
+    after = [t.policy.state_dict() for t in trainers]
+    assert any(not torch.equal(v, after[1][k]) for k, v in after[0].items() if "critic" not in k)

@@ -1,6 +1,7 @@
 # A training run of seconds that passes through every phase (teacher data, cloning, a DAgger
-# round, the critic warm-up, MAPPO): train it with the code before and after a change meant to
-# keep the numbers, and compare with benchmarks/same_weights.py.
+# round, the critic warm-up, MAPPO with the KL to the clone and after its decay): train it with
+# the code before and after a change meant to keep the numbers, and compare with
+# benchmarks/same_weights.py.
 env:
   defuse:
     mask_idle: true
@@ -22,5 +23,6 @@ train:
     minibatch_size: 128
     critic_warmup_iterations: 1
     region_samples: 64
+    kl_decay_iterations: 2     # iterations 2 and 3 run with the KL's weight at 0 (the teacher only logged)
   eval:
     maps: 0

@@ -10,6 +10,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from hmars_rl.envs.core import block_mean
+
 #: The side the critic trunk pools the state to before its convolutions.
 POOLED_SIZE = 16
 
@@ -19,6 +21,10 @@ def pooled_state(state: torch.Tensor) -> torch.Tensor:
     the identity, so a trainer pools a rollout's states once for all its critics and epochs."""
     if tuple(state.shape[-2:]) == (POOLED_SIZE, POOLED_SIZE):
         return state  # pooling it again is the identity, and as slow as the first pooling
+    h, w = state.shape[-2:]
+    if h % POOLED_SIZE == 0 and w % POOLED_SIZE == 0:
+        # The same means as adaptive_avg_pool2d (bit for bit for the default 2 x 2 blocks), faster
+        return block_mean(state, h // POOLED_SIZE, w // POOLED_SIZE)
     lead = state.shape[:-3]
     return nn.functional.adaptive_avg_pool2d(state.flatten(0, -4) if lead else state, POOLED_SIZE).view(
         *lead, state.shape[-3], POOLED_SIZE, POOLED_SIZE)

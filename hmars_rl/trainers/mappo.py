@@ -273,28 +273,39 @@ class MAPPOTrainer:
             td = self._cell_batch(ro, g, states) if level == "cell" else self._region_batch(ro, g, states)
             if td is None:
                 continue
-            if not warm:
+            # Once the KL's weight is 0 the teacher only feeds the logged KL: its logits (a quarter
+            # of an update) are then computed for each update's first minibatch alone.
+            kl_in_loss = not warm and kl_w > 0
+            if kl_in_loss:
                 td = self._with_teacher_logits(g, level, td)
             size = cfg.minibatch_size if level == "cell" else max(64, cfg.minibatch_size // 4)
             sums: dict[str, float] = {}
-            count = 0
+            count = kl_count = 0
             for _ in range(cfg.epochs):
                 for idx in torch.randperm(td.shape[0], generator=self.gen).split(size):
                     mb = td[idx]
                     out = loss_fn(mb)
                     logits_now = self.loss_logits[(g, level)].take()
                     total = out["loss_critic"]
-                    kl = torch.zeros(())
-                    if not warm:
+                    kl = None
+                    if kl_in_loss:
                         ref = mb["agents", "teacher_logits"] if level == "cell" else mb["teacher_logits"]
                         kl = self._kl(ref, logits_now)
                         total = total + out["loss_objective"] + out["loss_entropy"] + kl_w * kl
+                    elif not warm:
+                        total = total + out["loss_objective"] + out["loss_entropy"]
+                        if count == 0:
+                            with torch.no_grad():
+                                kl = self._kl(self._logits(self.teacher, g, level, mb), logits_now)
+                    if kl is not None:
+                        sums["kl_teacher"] = sums.get("kl_teacher", 0.0) + float(kl.detach())
+                        kl_count += 1
                     self.opt.zero_grad()
                     total.backward()
                     nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.max_grad_norm)
                     self.opt.step()
                     for k, v in (("loss_objective", out["loss_objective"]), ("loss_critic", out["loss_critic"]),
-                                 ("loss_entropy", out["loss_entropy"]), ("kl_teacher", kl),
+                                 ("loss_entropy", out["loss_entropy"]),
                                  ("clip_fraction", out.get("clip_fraction", torch.zeros(()))),
                                  ("approx_kl", out.get("kl_approx", torch.zeros(()))),
                                  ("explained_variance", out.get("explained_variance", torch.zeros(())))):
@@ -302,7 +313,7 @@ class MAPPOTrainer:
                     count += 1
             for k, v in sums.items():
                 prefix = "charts" if k in ("clip_fraction", "approx_kl", "explained_variance") else "losses"
-                log(f"{prefix}/{g}/{level}_{k}", v / max(count, 1), iteration)
+                log(f"{prefix}/{g}/{level}_{k}", v / max(kl_count if k == "kl_teacher" else count, 1), iteration)
         log("charts/kl_weight", kl_w, iteration)
         log("charts/learning_rate", lr, iteration)
 
