@@ -86,7 +86,9 @@ class RegionPolicy(nn.Module):
 
     def pixel_logits(self, images: torch.Tensor) -> torch.Tensor:
         """(N, C, G, G) images (the ``self`` channel last of ``global``, index 4) -> (N, G*G)."""
-        x = torch.cat([images, self_distance(images[:, 4])], 1)
+        # Channels-last: oneDNN's convolutions over these few channels (10 in, 16, 1 out) run
+        # 2-4 times faster in it than in NCHW, forward and backward (docs/BENCHMARKS.md).
+        x = torch.cat([images, self_distance(images[:, 4])], 1).contiguous(memory_format=torch.channels_last)
         return (self.encoder(x) + self.linear(x)).flatten(1)
 
     def forward(self, images: torch.Tensor, pool: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
