@@ -260,3 +260,22 @@ def test_a_critic_values_a_pooled_state_as_the_full_one(side):
     with torch.no_grad():
         assert torch.allclose(critic(pooled_state(state)), critic(state), atol=1e-6)
         assert pooled_state(state[None]).shape == (1, 5, 7, 16, 16)  # leading dims kept
+
+
+def test_channels_last_convolutions_give_the_nchw_numbers():
+    """The policies convolve channels-last for speed; flattening must still read (C, H, W) order,
+    so each output equals the same layers run on NCHW tensors."""
+    from hmars_rl.policies.cell import CellPolicy
+    from hmars_rl.policies.region import self_distance
+
+    gen = torch.Generator().manual_seed(0)
+    torch.manual_seed(0)
+    region, cell = RegionPolicy(9, 16), CellPolicy(7, 11, 6, 32, 8)
+    images, windows = torch.rand(5, 9, 32, 32, generator=gen), torch.rand(6, 7, 11, 11, generator=gen)
+    with torch.no_grad():
+        x = torch.cat([images, self_distance(images[:, 4])], 1)
+        nchw_region = (region.encoder(x) + region.linear(x)).flatten(1)
+        nchw_cell = cell.net(windows)
+        assert region.pixel_logits(images).is_contiguous()
+        assert torch.allclose(region.pixel_logits(images), nchw_region, atol=1e-5)
+        assert torch.allclose(cell(windows, torch.ones(6, 6)), nchw_cell, atol=1e-5)
