@@ -38,5 +38,5 @@ class CellPolicy(nn.Module):
 
     def forward(self, window: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """(N, C, K, K) windows and (N, n_actions) masks -> (N, n_actions) masked logits."""
-        # Channels-last, as in the region policy: faster convolutions on large batches (the update).
+        # Channels-last, as in the region policy (a smaller gain here: 0.90-0.98 of the NCHW time).
         return masked_logits(self.net(window.contiguous(memory_format=torch.channels_last)), mask)

@@ -86,8 +86,8 @@ class RegionPolicy(nn.Module):
 
     def pixel_logits(self, images: torch.Tensor) -> torch.Tensor:
         """(N, C, G, G) images (the ``self`` channel last of ``global``, index 4) -> (N, G*G)."""
-        # Channels-last: oneDNN's convolutions over these few channels (10 in, 16, 1 out) run
-        # 2-4 times faster in it than in NCHW, forward and backward (docs/BENCHMARKS.md).
+        # Channels-last: oneDNN's convolutions over these few channels (10 in, 16, 1 out) take
+        # 0.4-0.65 of their NCHW time, forward and backward (benchmarks/bench_memory_format.py).
         x = torch.cat([images, self_distance(images[:, 4])], 1).contiguous(memory_format=torch.channels_last)
         return (self.encoder(x) + self.linear(x)).flatten(1)
 

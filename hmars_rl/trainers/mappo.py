@@ -273,8 +273,8 @@ class MAPPOTrainer:
             td = self._cell_batch(ro, g, states) if level == "cell" else self._region_batch(ro, g, states)
             if td is None:
                 continue
-            # Once the KL's weight is 0 the teacher only feeds the logged KL: its logits (a quarter
-            # of an update) are then computed for each update's first minibatch alone.
+            # Once the KL's weight is 0 the teacher only feeds the logged KL, so its logits are then
+            # computed for the first minibatch alone, not for the whole rollout.
             kl_in_loss = not warm and kl_w > 0
             if kl_in_loss:
                 td = self._with_teacher_logits(g, level, td)
@@ -288,13 +288,13 @@ class MAPPOTrainer:
                     logits_now = self.loss_logits[(g, level)].take()
                     total = out["loss_critic"]
                     kl = None
-                    if kl_in_loss:
-                        ref = mb["agents", "teacher_logits"] if level == "cell" else mb["teacher_logits"]
-                        kl = self._kl(ref, logits_now)
-                        total = total + out["loss_objective"] + out["loss_entropy"] + kl_w * kl
-                    elif not warm:
+                    if not warm:
                         total = total + out["loss_objective"] + out["loss_entropy"]
-                        if count == 0:
+                        if kl_in_loss:
+                            ref = mb["agents", "teacher_logits"] if level == "cell" else mb["teacher_logits"]
+                            kl = self._kl(ref, logits_now)
+                            total = total + kl_w * kl
+                        elif count == 0:
                             with torch.no_grad():
                                 kl = self._kl(self._logits(self.teacher, g, level, mb), logits_now)
                     if kl is not None:
