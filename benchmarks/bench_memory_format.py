@@ -7,6 +7,10 @@ median of ``--repeats``, one torch thread by default)::
 The region and cell policies convert their input to channels-last (``hmars_rl/policies``): oneDNN
 runs these few-channel convolutions (10 in, 16, 1 out) much faster in that layout. This measures
 why, on the default team's shapes: the layers are called directly, once with each layout.
+
+``--profile`` instead runs the region policy's pixel path forward and backward on 512 NCHW
+images under ``torch.profiler`` and prints the share of the time in convolutions (what located
+the cost on 2026-12-20).
 """
 
 from __future__ import annotations
@@ -46,11 +50,29 @@ def timings(module, x: torch.Tensor, repeats: int, input_grad: bool) -> dict:
     return out
 
 
+def profile_nchw_region(path, image: torch.Tensor) -> None:
+    """Print the profiler's top operators of three forward + backward passes, and the share of
+    the time spent in convolutions."""
+    from torch.profiler import ProfilerActivity, profile
+
+    for _ in range(2):
+        path(image).sum().backward()
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(3):
+            path(image).sum().backward()
+    events = prof.key_averages()
+    print(events.table(sort_by="self_cpu_time_total", row_limit=8))
+    total = sum(e.self_cpu_time_total for e in events)
+    conv = sum(e.self_cpu_time_total for e in events if "convolution" in e.key)
+    print(f"convolutions: {conv / total:.0%} of the time")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--profile", action="store_true", help="profile the region path in NCHW instead")
     args = ap.parse_args()
     if args.threads < 1 or args.repeats < 1:
         ap.error(f"--threads and --repeats: need at least 1, got {args.threads} and {args.repeats}")
@@ -67,6 +89,9 @@ def main() -> None:
     region = RegionPolicy(9, pol.region_hidden)
     cell = CellPolicy(7, k, 6, pol.cell_hidden, pol.cell_channels)
     enc, h = region.encoder, pol.region_hidden
+    if args.profile:
+        profile_nchw_region(lambda x: enc(x) + region.linear(x), torch.rand(512, 10, g, g, generator=gen))
+        return
     rows = []
     # 16: about the region decisions of a group in one rollout step; 256: a cloning minibatch;
     # 512: the update's region samples of a group; 1024: a cell minibatch of MAPPO.
