@@ -14,11 +14,12 @@ from hmars_rl.envs.factory import make_worlds
 from hmars_rl.errors import CheckpointError, ConfigError
 from hmars_rl.experiment import ExperimentConfig
 from hmars_rl.policies.team import TeamSpec
-from hmars_rl.trainers.checkpoint import load_checkpoint
+from hmars_rl.policies.checkpoint import load_checkpoint
 from hmars_rl.trainers.collectors import Collectors, import_ray, weights_digest
 from hmars_rl.trainers.config import CollectorConfig
 from hmars_rl.trainers.mappo import MAPPOTrainer
-from hmars_rl.trainers.train import build_policy, train
+from hmars_rl.policies.checkpoint import build_policy
+from hmars_rl.trainers.train import train
 
 from .test_trainers import tiny
 
@@ -141,7 +142,7 @@ def sweep_config(runs_dir, **collector) -> ExperimentConfig:
 
 @pytest.fixture(scope="module")
 def sweep(tmp_path_factory):
-    from hmars_rl.trainers.train import train_seeds
+    from hmars_rl.experiment import train_seeds
 
     folder = tmp_path_factory.mktemp("sweep")
     return folder, train_seeds(sweep_config(folder), [0, 1], progress=False, say=lambda m: None)
@@ -164,7 +165,7 @@ def test_seed_sweep_trains_each_seed_and_aggregates_across_seeds(sweep):
 
 
 def test_seed_sweep_on_ray_runs_seeds_as_parallel_tasks(local_ray, tmp_path):
-    from hmars_rl.trainers.train import train_seeds
+    from hmars_rl.experiment import train_seeds
 
     exp = sweep_config(tmp_path, backend="ray", num_collectors=1)
     exp.train.eval.maps = 0
@@ -197,8 +198,8 @@ def test_hmars_eval_aggregates_checkpoints_across_seeds(sweep, tmp_path, capsys)
 
 def test_only_seeds_of_one_config_get_a_mean_across_seeds(sweep, tmp_path):
     from hmars_rl.evaluation.evaluate import format_seeds_table
-    from hmars_rl.trainers.checkpoint import save_checkpoint
-    from hmars_rl.trainers.train import why_not_seeds
+    from hmars_rl.policies.checkpoint import save_checkpoint
+    from hmars_rl.experiment import why_not_seeds
 
     _, out = sweep
     first, second = out["checkpoints"]

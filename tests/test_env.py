@@ -408,7 +408,7 @@ def test_global_view_is_the_block_average_of_the_belief():
 
 def test_follower_human_follows_a_defuse_guidance_and_ignores_other_mines(small_world):
     """A compliant human does what the guidance says, even beside a mine it was not sent to."""
-    from hmars_rl.envs.humans import FollowerHuman
+    from hmars_rl.humans.follower import FollowerHuman
     from hmars_rl.planning.base import Decision
 
     cfg = short_config()

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from hmars_rl.evaluation.evaluate import compare_to_first, format_comparison, paired_difference, paired_ratio, summarise
+from hmars_rl.evaluation.evaluate import compare_to_first, format_comparison, summarise
+from hmars_rl.stats import paired_difference, paired_ratio
 from tests.conftest import load_benchmark
 
 
@@ -269,7 +270,7 @@ def test_stalled_defuse_steps_count_a_lone_defuser_of_a_dyadic_mine(small_world,
     import torch
 
     from hmars_rl.envs import EnvConfig, make_core
-    from hmars_rl.evaluation.episode import run_episode
+    from hmars_rl.rollout.episode import run_episode
 
     cfg = EnvConfig()
     cfg.defuse = dataclasses.replace(cfg.defuse, mode=mode)

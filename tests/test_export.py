@@ -25,9 +25,9 @@ from hmars_rl.export import (export_checkpoint, export_map, export_team, manifes
                              read_model_metadata, validate_manifest)
 from hmars_rl.policies.region import MASKED_LOGIT
 from hmars_rl.policies.team import TeamController, TeamSpec, region_mask, region_pools
-from hmars_rl.trainers.checkpoint import save_checkpoint
-from hmars_rl.trainers.config import PolicyConfig
-from hmars_rl.trainers.train import build_policy
+from hmars_rl.policies.checkpoint import save_checkpoint
+from hmars_rl.policies.config import PolicyConfig
+from hmars_rl.policies.checkpoint import build_policy
 from hmars_rl.world.grid import MOVE_NAMES, MOVES
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "EXPORT.md"

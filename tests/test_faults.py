@@ -11,7 +11,8 @@ from pathlib import Path
 
 import yaml
 
-from hmars_rl.trainers.checkpoint import checkpoint_files, load_checkpoint
+from hmars_rl.policies.checkpoint import load_checkpoint
+from hmars_rl.trainers.run import checkpoint_files
 
 TINY = {
     "env": {"map": {"height": 24, "width": 24}, "observation": {"global_size": 12}, "max_steps": 30},

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hmars_rl.analysis.fluency import active_from_actions, fluency_metrics, handover_delays, summarise_fluency
-from hmars_rl.evaluation.bench_task import mean_ci
+from hmars_rl.stats import mean_ci
 
 DH = ["drones", "humans"]
 

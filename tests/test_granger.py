@@ -22,7 +22,7 @@ from hmars_rl.analysis.granger import (
 )
 from hmars_rl.config import from_dict
 from hmars_rl.errors import ConfigError
-from hmars_rl.evaluation.bench_task import mean_ci
+from hmars_rl.stats import mean_ci
 
 AS_GIVEN = dict(velocity="as_given")
 

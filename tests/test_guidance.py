@@ -13,21 +13,21 @@ import yaml
 from jsonschema import Draft202012Validator, ValidationError
 from PIL import Image
 
-import hmars_rl.planning.registry  # noqa: F401  (registers every planner)
 from hmars_rl.cli import main
 from hmars_rl.config import dump_yaml, from_dict, load_yaml, to_dict
 from hmars_rl.envs.config import EnvConfig
 from hmars_rl.envs.factory import make_core
 from hmars_rl.envs.view import planner_view
 from hmars_rl.errors import ConfigError, HmarsError
-from hmars_rl.evaluation.episode import run_episode
+from hmars_rl.rollout.episode import run_episode
 from hmars_rl.guidance.compare import comparison_markdown, run_guidance_comparison
 from hmars_rl.guidance.config import GuidanceConfig
 from hmars_rl.guidance.heatmap import build_heatmap, disc_cells, resolve_type, shown_entropy_bits, shows_target
 from hmars_rl.guidance.message import SCHEMA_VERSION, heading_deg, message_schema, round_sig, validate_message
 from hmars_rl.guidance.minimap import HIDDEN_RGB, for_gif, minimap, pmf_scale, stream_frame
 from hmars_rl.guidance.render import BELIEF_OBSTACLE_RGB
-from hmars_rl.guidance.stability import Stabiliser, advance_path
+from hmars_rl.guidance.stability import Stabiliser
+from hmars_rl.world.paths import advance_path
 from hmars_rl.guidance.streams import GuidanceError, TeamGuidance, check_decision
 from hmars_rl.planning import make_planner
 from hmars_rl.planning.base import Alternative, Decision
@@ -279,10 +279,10 @@ def test_a_change_of_family_or_no_alternatives_switches_at_once():
 def test_advance_path_trims_joins_and_reroutes():
     w = straight_world()
     path = np.array(row_path(4, 2, 12))
-    assert advance_path(w, path, (4, 5)).tolist() == [list(c) for c in row_path(4, 5, 12)]
-    joined = advance_path(w, path, (3, 6))  # one step off the path: back onto it by one move
+    assert advance_path(w.grid, path, (4, 5)).tolist() == [list(c) for c in row_path(4, 5, 12)]
+    joined = advance_path(w.grid, path, (3, 6))  # one step off the path: back onto it by one move
     assert joined[0].tolist() == [3, 6] and joined[1].tolist() == [4, 6] and joined[-1].tolist() == [4, 12]
-    far = advance_path(w, path, (0, 0))
+    far = advance_path(w.grid, path, (0, 0))
     assert far[0].tolist() == [0, 0] and far[-1].tolist() == [4, 12]
     assert np.abs(np.diff(far, axis=0)).sum(1).max() == 1
 

@@ -11,7 +11,7 @@ from hmars_rl.envs.core import SearchCore
 from hmars_rl.envs.factory import make_worlds
 from hmars_rl.policies.team import TeamSpec
 from hmars_rl.trainers.mappo import MAPPOTrainer
-from hmars_rl.trainers.train import build_policy
+from hmars_rl.policies.checkpoint import build_policy
 
 from .test_trainers import tiny
 

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from hmars_rl.envs import EnvConfig, make_core, planner_view
 from hmars_rl.envs.view import PlannerView
 from hmars_rl.errors import ConfigError
-from hmars_rl.planning.base import PLANNERS, defuse_action, make_planner
+from hmars_rl.planning.base import PLANNER_MODULES, defuse_action, make_planner, planner_class
 from hmars_rl.planning import lhmoa  # noqa: F401  (registers "lhmoa")
 from hmars_rl.planning.baselines import GreedyPlanner, LawnmowerPlanner, RandomPlanner
 from hmars_rl.planning.oracle import OraclePlanner
@@ -83,7 +83,8 @@ def manual_view(world, groups, positions, belief, mines=(), confirmed=None, t=5)
 
 
 def test_all_planners_registered_and_unknown_name_is_a_config_error():
-    assert set(NAMES) <= set(PLANNERS)
+    assert set(NAMES) <= set(PLANNER_MODULES)
+    assert all(planner_class(n).name == n for n in NAMES)
     with pytest.raises(ConfigError, match="unknown planner 'nope'.*greedy.*lhmoa"):
         make_planner("nope", config())
     with pytest.raises(ConfigError, match="planner.greedy.claim"):

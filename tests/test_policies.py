@@ -11,9 +11,9 @@ from hmars_rl.envs.core import SearchCore
 from hmars_rl.policies import region_pool_matrix
 from hmars_rl.policies.region import MASKED_LOGIT, RegionPolicy, pool_by_world
 from hmars_rl.policies.team import TeamController, TeamPolicy, TeamSpec, agent_regions
-from hmars_rl.trainers.config import PolicyConfig
+from hmars_rl.policies.config import PolicyConfig
 from hmars_rl.trainers.mappo import _CellActorNet
-from hmars_rl.trainers.train import build_policy
+from hmars_rl.policies.checkpoint import build_policy
 
 
 def make_core(world, batch=3, **changes) -> SearchCore:

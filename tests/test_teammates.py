@@ -11,7 +11,7 @@ import torch
 
 from hmars_rl.envs.config import EnvConfig
 from hmars_rl.envs.core import SearchCore
-from hmars_rl.envs.teammates import ArrowsTeammate, Confederate, HeatmapTeammate, softmax_choice, step_toward
+from hmars_rl.humans.teammates import ArrowsTeammate, Confederate, HeatmapTeammate, softmax_choice, step_toward
 from hmars_rl.envs.view import planner_view
 from hmars_rl.errors import ConfigError
 from hmars_rl.guidance.heatmap import Heatmap

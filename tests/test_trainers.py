@@ -10,8 +10,10 @@ import torch
 from hmars_rl.config import from_dict
 from hmars_rl.errors import CheckpointError, ConfigError
 from hmars_rl.experiment import ExperimentConfig
-from hmars_rl.trainers.checkpoint import checkpoint_files, latest_good, load_checkpoint, save_checkpoint
-from hmars_rl.trainers.train import load_policy, train
+from hmars_rl.policies.checkpoint import load_checkpoint, save_checkpoint
+from hmars_rl.trainers.run import checkpoint_files, latest_good
+from hmars_rl.policies.checkpoint import load_policy
+from hmars_rl.trainers.train import train
 
 
 def tiny(runs_dir, name="t", **ppo) -> ExperimentConfig:
@@ -72,8 +74,8 @@ def test_saved_policy_loads_with_equal_parameters(straight):
 def test_checkpoint_from_before_cell_channels_loads_with_the_old_width(straight, tmp_path):
     import dataclasses
 
-    from hmars_rl.trainers.config import PolicyConfig
-    from hmars_rl.trainers.train import build_policy, spec_from_dict
+    from hmars_rl.policies.config import PolicyConfig
+    from hmars_rl.policies.checkpoint import build_policy, spec_from_dict
 
     payload = load_checkpoint(straight["checkpoint"])
     sizes = dict(payload["config"]["train"]["policy"], cell_channels=8)
@@ -97,7 +99,8 @@ def test_checkpoint_observing_other_image_channels_is_refused_naming_both_layout
 
     from hmars_rl.config import to_dict
     from hmars_rl.envs.core import SearchCore
-    from hmars_rl.trainers.train import FIRST_IMAGE_LAYOUT, start_from_imitation
+    from hmars_rl.policies.checkpoint import FIRST_IMAGE_LAYOUT
+    from hmars_rl.trainers.train import start_from_imitation
 
     payload = load_checkpoint(straight["checkpoint"])
     del payload["spec"]["image_layout"]  # what a checkpoint of the earlier version says
@@ -117,7 +120,7 @@ def test_checkpoint_of_the_six_channel_window_is_refused_naming_both_layouts(str
     """A team saved before the window's mate_progress channel (no ``window_layout``, 6 channels):
     one error naming both layouts, not a state-dict size mismatch."""
     from hmars_rl.envs.core import SearchCore
-    from hmars_rl.trainers.train import FIRST_WINDOW_LAYOUT
+    from hmars_rl.policies.checkpoint import FIRST_WINDOW_LAYOUT
 
     payload = load_checkpoint(straight["checkpoint"])
     del payload["spec"]["window_layout"]
@@ -169,7 +172,7 @@ def test_truncated_or_corrupt_checkpoints_are_refused_and_skipped(tmp_path):
 
 
 def test_checkpoint_of_another_format_is_refused(tmp_path):
-    from hmars_rl.trainers.checkpoint import FORMAT
+    from hmars_rl.policies.checkpoint import FORMAT
 
     path = save_checkpoint(tmp_path / "ckpt_1.pt", {"x": 1})
     with pytest.raises(CheckpointError, match=f"format {FORMAT}, this hmars_rl reads format {FORMAT + 1}"):
@@ -192,55 +195,10 @@ def test_inconsistent_batch_sizes_name_both_values():
 
 
 def test_shipped_copy_keeps_the_team_and_drops_the_trainer(straight, tmp_path):
-    from hmars_rl.trainers.checkpoint import ship
+    from hmars_rl.trainers.run import ship
 
     path = ship(straight["checkpoint"], tmp_path / "team.pt")
     payload = load_checkpoint(path)
     assert "trainer" not in payload and "trainer" in load_checkpoint(straight["checkpoint"])
     for k, v in load_policy(path).state_dict().items():
         assert torch.equal(v, payload["policy"][k])
-
-
-def test_mix_levels_takes_one_level_of_one_group_from_the_donor_and_refuses_what_is_not_there(straight, tmp_path):
-    from hmars_rl.trainers.checkpoint import mix_levels
-
-    final, clone = straight["checkpoint"], Path(straight["run"]) / "imitation.pt"
-    a, b = load_checkpoint(final)["policy"], load_checkpoint(clone)["policy"]
-    mixed = mix_levels(final, clone, ["cell:drones"])
-    path = save_checkpoint(tmp_path / "mixed.pt", {k: v for k, v in mixed.items() if k != "versions"})
-    state = load_policy(path).state_dict()
-    moved = [k for k in a if k.startswith("groups.drones.cell.")]
-    assert moved and any(not torch.equal(a[k], b[k]) for k in moved)  # MAPPO changed them: the test can fail
-    for k in a:
-        assert torch.equal(state[k], b[k] if k in moved else a[k]), k
-    assert mixed["counters"]["mixed_from"]["take"] == ["cell:drones"]
-    with pytest.raises(CheckpointError, match="no group 'robots'.*drones, humans"):
-        mix_levels(final, clone, ["cell:robots"])
-    with pytest.raises(CheckpointError, match="cells: no such networks.*cell, cell_critic, region, region_critic"):
-        mix_levels(final, clone, ["cells"])
-    other = load_checkpoint(clone)
-    other["spec"]["window"] += 2
-    odd = save_checkpoint(tmp_path / "odd.pt", {k: v for k, v in other.items() if k != "versions"})
-    with pytest.raises(CheckpointError, match="different team specs"):
-        mix_levels(final, odd, ["cell"])
-
-
-def test_a_soup_is_the_elementwise_mean_of_the_teams_and_refuses_other_specs(straight, tmp_path):
-    from hmars_rl.trainers.checkpoint import average_policies
-
-    final, clone = straight["checkpoint"], Path(straight["run"]) / "imitation.pt"
-    a, b = load_checkpoint(final)["policy"], load_checkpoint(clone)["policy"]
-    soup = average_policies([final, clone])
-    path = save_checkpoint(tmp_path / "soup.pt", {k: v for k, v in soup.items() if k != "versions"})
-    state = load_policy(path).state_dict()
-    assert any(not torch.equal(a[k], b[k]) for k in a)  # MAPPO changed the weights: the mean is not either team
-    for k in a:
-        torch.testing.assert_close(state[k], (a[k] + b[k]) / 2, rtol=0, atol=1e-7)
-    assert soup["counters"]["averaged_from"] == [str(final), str(clone)] and "trainer" not in soup
-    with pytest.raises(CheckpointError, match="at least two"):
-        average_policies([final])
-    other = load_checkpoint(clone)
-    other["spec"]["window"] += 2
-    odd = save_checkpoint(tmp_path / "odd.pt", {k: v for k, v in other.items() if k != "versions"})
-    with pytest.raises(CheckpointError, match="different team specs"):
-        average_policies([final, odd])

@@ -58,7 +58,7 @@ from scipy import stats
 
 from hmars_rl.config import check, fld
 from hmars_rl.errors import ConfigError
-from hmars_rl.evaluation.bench_task import mean_ci
+from hmars_rl.stats import mean_ci
 
 VelocityMode = Literal["speed", "axis0", "axis1", "as_given"]
 LEADERS = ("a", "b", "none")

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 from hmars_rl.envs.config import EnvConfig, HierarchyConfig, MapConfig
-from hmars_rl.errors import ConfigError, MapError
+from hmars_rl.errors import ConfigError
 from hmars_rl.world import World
 from hmars_rl.world.grid import GridMap
 

@@ -15,7 +15,7 @@ from typing import Optional
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from hmars_rl.envs.core import GROUPS, SearchCore

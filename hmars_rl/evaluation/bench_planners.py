@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from hmars_rl.envs.config import EnvConfig
 from hmars_rl.envs.core import SearchCore
-from hmars_rl.envs.humans import FollowerHuman
+from hmars_rl.humans.follower import FollowerHuman
 from hmars_rl.envs.view import planner_view
 from hmars_rl.planning import make_planner
 from hmars_rl.world import World
@@ -61,7 +61,6 @@ def run_planner_benchmark(*, maps: Sequence[str] = DEFAULT_MAPS, planners: Seque
                           replans: int = 20, warmup: int = 10, cap_s: float = 30.0, seed: int = 0,
                           maps_dir: Optional[str] = None, progress: bool = True) -> dict:
     """Run the benchmark; rows of median/p95 seconds per (map, planner)."""
-    import hmars_rl.planning.registry  # noqa: F401
 
     rows, capped = [], {}
     for name in tqdm(maps, desc="maps", disable=not progress):

@@ -11,11 +11,15 @@ Episodes run in worker processes, one torch thread each.
 from __future__ import annotations
 
 import concurrent.futures as cf
-import math
 import time
 from typing import Optional, Sequence
 
 import numpy as np
+
+from hmars_rl.envs.config import EnvConfig
+from hmars_rl.evaluation.bench_planners import make_bench_world
+from hmars_rl.rollout.episode import make_episode, run_episode
+from hmars_rl.stats import mean_ci
 
 TASK_MAPS = ("random100", "Boston_0_256", "Paris_1_256")
 TASK_PLANNERS = ("oracle", "hmars", "mars", "lhmoa", "greedy", "lawnmower", "random")
@@ -26,42 +30,16 @@ def _episode(args: tuple) -> dict:
     import torch
 
     torch.set_num_threads(1)
-    import hmars_rl.planning.registry  # noqa: F401
-    from hmars_rl.envs.config import EnvConfig
-    from hmars_rl.envs.core import SearchCore
-    from hmars_rl.envs.humans import FollowerHuman
-    from hmars_rl.evaluation.bench_planners import make_bench_world
-    from hmars_rl.evaluation.episode import run_episode
-    from hmars_rl.planning import make_planner
-
     name, planner_name, seed, steps, compliance, maps_dir, params = args
     world = _WORLDS.get(name) or _WORLDS.setdefault(name, make_bench_world(name, maps_dir))
-    cfg = EnvConfig()
-    cfg.max_steps = steps
-    cfg.seed = seed
-    core = SearchCore(cfg, [world], 1)
-    planner = make_planner(planner_name, cfg, **params.get(planner_name, {}))
-    if hasattr(planner, "attach"):
-        planner.attach(core, 0)
-    humans = {i: FollowerHuman(compliance, seed=seed * 7 + i) for i, g in enumerate(core.agent_group) if g == "humans"}
+    ep = make_episode(EnvConfig(), planner_name, world=world, seed=seed, max_steps=steps,
+                      planner_params=params.get(planner_name, {}), compliance=compliance, human_seed=seed * 7)
     t0 = time.perf_counter()
-    log = run_episode(core, planner, humans=humans, seed=seed, max_steps=steps)
+    log = run_episode(ep.core, ep.planner, humans=ep.humans, seed=seed, max_steps=steps)
     return {"map": name, "planner": planner_name, "seed": seed, "seconds": time.perf_counter() - t0, **log.summary()}
 
 
 _WORLDS: dict = {}
-
-
-def mean_ci(xs: Sequence[float]) -> tuple[float, float, float]:
-    """Mean and the 95% Student-t confidence interval of ``xs``."""
-    from scipy import stats
-
-    x = np.asarray(xs, dtype=float)
-    m = float(x.mean())
-    if len(x) < 2:
-        return m, m, m
-    h = float(stats.t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x)))
-    return m, m - h, m + h
 
 
 def summarise(episodes: list[dict]) -> list[dict]:

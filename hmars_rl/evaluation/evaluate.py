@@ -20,7 +20,8 @@ import numpy as np
 
 from hmars_rl.envs.config import EnvConfig
 from hmars_rl.errors import ConfigError
-from hmars_rl.evaluation.bench_task import mean_ci
+from hmars_rl.rollout.episode import Episode, make_episode, run_episode
+from hmars_rl.stats import mean_ci, paired_difference, paired_ratio
 
 EVAL_PLANNERS = ("learned", "hmars", "oracle")
 
@@ -44,57 +45,24 @@ def _episode(args: tuple) -> dict:
     import torch
 
     torch.set_num_threads(1)
-    from hmars_rl.evaluation.episode import run_episode
-
     env_config, map_name, offset, planner_name, seed, steps, checkpoint, temperature, region_temperature = args
-    core, planner = episode_setup(*args[:-1], region_temperature=region_temperature)
+    ep = episode_setup(*args[:-1], region_temperature=region_temperature)
     t0 = time.perf_counter()
-    log = run_episode(core, planner, seed=seed, max_steps=steps)
+    log = run_episode(ep.core, ep.planner, humans=ep.humans, seed=seed, max_steps=steps)
     return {"map": map_name or f"procedural+{offset}", "planner": planner_name, "seed": seed,
             "seconds": time.perf_counter() - t0, **log.summary()}
 
 
 def episode_setup(env_config: EnvConfig, map_name: Optional[str], offset: int, planner_name: str, seed: int,
                   steps: int, checkpoint: Optional[str], temperature: float, *,
-                  region_temperature: Optional[float] = None):
-    """The batch-1 core and the attached planner of one evaluation episode (the arguments of
-    :func:`_episode`), for :func:`run_episode`; the world is cached per process."""
-    import hmars_rl.planning.registry  # noqa: F401
-    from hmars_rl.envs.core import SearchCore
-    from hmars_rl.planning import make_planner
-
+                  region_temperature: Optional[float] = None) -> Episode:
+    """The :class:`Episode` of one evaluation episode (the arguments of :func:`_episode`), humans
+    following their guidance; the world is cached per process."""
     key = (map_name, offset, env_config.map.seed)
     world = _CACHE.get(key) or _CACHE.setdefault(key, _world(env_config, map_name, offset))
-    cfg = dataclasses.replace(env_config, max_steps=steps, seed=seed)
-    core = SearchCore(cfg, [world], 1)
     params = {"checkpoint": checkpoint, "paths": False, "greedy": temperature == 0, "temperature": temperature or 1.0,
               "region_temperature": region_temperature, "seed": seed} if planner_name == "learned" else {}
-    planner = make_planner(planner_name, cfg, **params)
-    if hasattr(planner, "attach"):
-        planner.attach(core, 0)
-    return core, planner
-
-
-def paired_ratio(num: Sequence[float], den: Sequence[float], *, groups: Optional[Sequence] = None,
-                 strata: Optional[Sequence] = None, seed: int = 0, n_boot: int = 2000) -> dict:
-    """sum(num) / sum(den) with a 95% paired-bootstrap CI.
-
-    The bootstrap resamples pairs, or with ``groups`` (each pair's map) whole maps with all
-    their episodes: episodes on one map are not independent of each other (``repeats``). With
-    ``strata`` (each pair's, constant within a group) it resamples within each stratum, as many
-    groups as the stratum holds: the named maps of ``hmars eval --map`` are the question asked,
-    not a sample of maps, so only their episodes are resampled."""
-    a, b = np.asarray(num, float), np.asarray(den, float)
-    s = np.zeros(len(a), int) if strata is None else np.unique(np.asarray(strata), return_inverse=True)[1]
-    if groups is not None:
-        _, first, which = np.unique(np.asarray(groups), return_index=True, return_inverse=True)
-        a, b, s = np.bincount(which, weights=a), np.bincount(which, weights=b), s[first]
-    if b.sum() <= 0:
-        return {"ratio": float("nan"), "ci95": [float("nan"), float("nan")]}
-    rng = np.random.default_rng(seed)
-    idx = np.concatenate([rng.choice(np.flatnonzero(s == k), (n_boot, int((s == k).sum()))) for k in np.unique(s)], axis=1)
-    boots = a[idx].sum(1) / np.maximum(b[idx].sum(1), 1e-12)
-    return {"ratio": float(a.sum() / b.sum()), "ci95": [float(np.percentile(boots, 2.5)), float(np.percentile(boots, 97.5))]}
+    return make_episode(env_config, planner_name, world=world, seed=seed, max_steps=steps, planner_params=params)
 
 
 def sampling_unit(episode: dict) -> str:
@@ -108,12 +76,6 @@ def sampling_stratum(episode: dict) -> str:
     """Where the bootstrap draws an episode's unit from: the procedural maps are one pool, each
     named map is its own (it keeps its share of the episodes)."""
     return episode["map"] if sampling_unit(episode) != episode["map"] else ""
-
-
-def paired_difference(a: Sequence[float], b: Sequence[float]) -> dict:
-    """mean(a - b) over the same episodes, with its 95% paired Student-t CI (``n`` pairs)."""
-    m, lo, hi = mean_ci(np.asarray(a, float) - np.asarray(b, float))
-    return {"mean": m, "ci95": [lo, hi], "n": len(a)}
 
 
 def compare_to_first(episodes: list[dict], checkpoints: Sequence[str]) -> dict:

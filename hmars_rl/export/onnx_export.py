@@ -127,7 +127,7 @@ def build_manifest(spec, env: EnvConfig, option_timeout: int, max_regions: int, 
     :param region_draws: how the team samples region choices (``PolicyConfig.region_draws``).
     :param source: where the weights came from (checkpoint path and digest), or ``None``.
     """
-    from hmars_rl.trainers.checkpoint import _versions
+    from hmars_rl.policies.checkpoint import versions
 
     g, k, n_act = spec.global_size, spec.window, spec.n_actions
     actions = action_table(env.map.connectivity)
@@ -161,7 +161,7 @@ def build_manifest(spec, env: EnvConfig, option_timeout: int, max_regions: int, 
             "outputs": [_tensor("logits", [batch, n_act])],
         }
     names = [f"drone_{i}" for i in range(env.drones.count)] + [f"human_{i}" for i in range(env.humans.count)]
-    versions = {key: v for key, v in _versions().items() if key != "format"}
+    versions = {key: v for key, v in versions().items() if key != "format"}
     return {
         "schema_version": SCHEMA_VERSION,
         "producer": {**versions, "onnx": onnx.__version__, "opset": int(opset)},
@@ -460,7 +460,7 @@ def export_checkpoint(checkpoint: str, out_dir: str, *, map_name: Optional[str] 
     :raises CheckpointError: the checkpoint is missing, damaged or of another version.
     :raises ConfigError: the map has more regions than ``max_regions``.
     """
-    from hmars_rl.trainers.train import env_of_checkpoint, load_policy
+    from hmars_rl.policies.checkpoint import env_of_checkpoint, load_policy
 
     policy = load_policy(checkpoint)
     env = env_of_checkpoint(checkpoint)

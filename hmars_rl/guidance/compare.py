@@ -34,19 +34,13 @@ def _phase_group(phase) -> str:
 def compare_episode(world, env_config, planner_name: str, seed: int, *, steps: int,
                     guidance: Optional[GuidanceConfig] = None, compliance: float = 1.0) -> dict:
     """One seeded episode; per type and phase group, the sums and counts of every metric."""
-    import hmars_rl.planning.registry  # noqa: F401  (registers every planner)
-    from hmars_rl.envs.core import SearchCore
-    from hmars_rl.envs.humans import FollowerHuman
-    from hmars_rl.evaluation.episode import run_episode
+    from hmars_rl.rollout.episode import make_episode, run_episode
     from hmars_rl.guidance.streams import TeamGuidance
-    from hmars_rl.planning import make_planner
 
     cfg = dataclasses.replace(env_config, seed=seed, max_steps=steps)
     gcfg = guidance or GuidanceConfig()
-    core = SearchCore(cfg, [world], 1)
-    planner = make_planner(planner_name, cfg)
-    if hasattr(planner, "attach"):
-        planner.attach(core, 0)
+    ep = make_episode(cfg, planner_name, world=world, compliance=compliance, human_seed=seed * 7)
+    core, planner = ep.core, ep.planner
     team = TeamGuidance(gcfg, cfg, world, core.agent_names, core.agent_group)
     sums = {t: {g: {m: 0.0 for m in METRICS} for g in PHASE_GROUPS} for t in HEATMAP_TYPES}
     counts = {t: {g: {m: 0 for m in METRICS} for g in PHASE_GROUPS} for t in HEATMAP_TYPES}
@@ -70,9 +64,8 @@ def compare_episode(world, env_config, planner_name: str, seed: int, *, steps: i
                             sums[t][g][m] += v
                             counts[t][g][m] += 1
 
-    humans = {i: FollowerHuman(compliance, seed=seed * 7 + i) for i, g in enumerate(core.agent_group) if g == "humans"}
     t0 = time.perf_counter()
-    log = run_episode(core, planner, humans=humans, seed=seed, max_steps=steps, on_step=team.hook(sink))
+    log = run_episode(core, planner, humans=ep.humans, seed=seed, max_steps=steps, on_step=team.hook(sink))
     summary = team.summary()
     stab = {k: sum(h[k] for h in summary["humans"].values())
             for k in ("switches", "raw_switches", "path_changes", "raw_path_changes", "held_steps")}
@@ -82,7 +75,7 @@ def compare_episode(world, env_config, planner_name: str, seed: int, *, steps: i
 
 
 def _mean_ci(xs: Sequence[float]) -> dict:
-    from hmars_rl.evaluation.bench_task import mean_ci
+    from hmars_rl.stats import mean_ci
 
     xs = [x for x in xs if np.isfinite(x)]
     if not xs:
@@ -193,9 +186,9 @@ def plot_comparison(result: dict, path: str | Path) -> Path:
     """Bars per descriptive type: items read (log), entropy, coverage and salience, by phase."""
     from matplotlib import colormaps
 
-    from hmars_rl.guidance.render import _new_figure, _save
+    from hmars_rl.guidance.render import new_figure, save_figure
 
-    fig = _new_figure((12.5, 3.6))
+    fig = new_figure((12.5, 3.6))
     axes = fig.subplots(1, 4)
     names = [f"{r['type']}. {r['name'].replace('_', ' ')}" for r in result["types"].values()]
     rows = list(result["types"].values())
@@ -228,5 +221,5 @@ def plot_comparison(result: dict, path: str | Path) -> Path:
     fig.suptitle(f"Descriptive guidance types (paper 4.2) on {result['map']}: {result['episodes']} episodes x "
                  f"{result['steps']} steps, {result['planner']}, {result['humans']} humans", fontsize=10)
     fig.tight_layout()
-    return _save(fig, path, 150)
+    return save_figure(fig, path, 150)
 

@@ -211,7 +211,7 @@ def boundary_segments(regions: np.ndarray) -> np.ndarray:
 # Figures
 
 
-def _new_figure(figsize: tuple[float, float]):
+def new_figure(figsize: tuple[float, float]):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -220,7 +220,7 @@ def _new_figure(figsize: tuple[float, float]):
     return fig
 
 
-def _save(fig, path: str | Path, dpi: float) -> Path:
+def save_figure(fig, path: str | Path, dpi: float) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=dpi)
@@ -277,7 +277,7 @@ def partition_figure(
     grid = world.grid
     lv = _level_of(world, level)
     img = partition_image(world, level=level, seed=seed)
-    fig = _new_figure(_figsize_for(grid, 1, panel_in, 1.0, 1.1))
+    fig = new_figure(_figsize_for(grid, 1, panel_in, 1.0, 1.1))
     ax = fig.add_subplot(1, 1, 1)
     ax.imshow(img, extent=_extent(grid), interpolation="nearest", origin="upper")
     if boundaries:
@@ -315,7 +315,7 @@ def render_partition(
     top. Returns ``path``.
     """
     fig = partition_figure(world, level=level, title=title, boundaries=boundaries, seed=seed)
-    return _save(fig, path, dpi)
+    return save_figure(fig, path, dpi)
 
 
 def belief_grid(world: World, belief: np.ndarray) -> np.ndarray:
@@ -436,7 +436,7 @@ def belief_figure(
     defused_rc = _cells_rc(world, defused, "defused")
 
     cmap = colormaps["viridis"].with_extremes(bad=BELIEF_OBSTACLE_RGB)
-    fig = _new_figure(_figsize_for(grid, 2, panel_in, 1.6, 1.6))
+    fig = new_figure(_figsize_for(grid, 2, panel_in, 1.6, 1.6))
     axes = fig.subplots(1, 2)
     extent = _extent(grid)
     # Marker sizes in points: a panel of panel_in inches for max(H, W) cells.
@@ -529,7 +529,7 @@ def render_belief(
     """
     fig = belief_figure(world, belief, positions=positions, groups=groups, mines=mines, defused=defused, title=title,
                         level=level, log_pmf=log_pmf, boundaries=boundaries, pmf_vmax=pmf_vmax)
-    return _save(fig, path, dpi)
+    return save_figure(fig, path, dpi)
 
 
 def render_belief_from_view(view, path: str | Path, **kw) -> Path:

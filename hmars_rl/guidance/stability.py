@@ -38,9 +38,9 @@ from typing import Optional
 
 import numpy as np
 
-from hmars_rl.planning.base import Alternative, Decision, move_action
+from hmars_rl.planning.base import Alternative, Decision
+from hmars_rl.world.paths import advance_path
 from hmars_rl.world import World
-from hmars_rl.world.grid import n_moves, step_is_legal
 
 #: Reasons an adoption can have; the first three are not switches.
 REASONS = ("first", "reached", "defuse", "better", "family", "unrated", "stale", "off")
@@ -120,39 +120,6 @@ def reached(world: World, rec: Recommendation, pos: tuple[int, int]) -> bool:
         i = int(grid.cell_index[pos[0], pos[1]])
         return i >= 0 and int(world.hierarchy.levels[rec.region_key[0]].region_of_cell[i]) == rec.region_key[1]
     return rec.target_cell is not None and tuple(rec.target_cell) == tuple(pos)
-
-
-def _one_move(world: World, a: np.ndarray, b: np.ndarray) -> bool:
-    """Whether cell ``b`` is one legal move (or no move) from ``a`` on the map."""
-    try:
-        m = move_action(a, b)
-    except ValueError:
-        return False
-    grid = world.grid
-    return m < n_moves(grid.connectivity) and bool(step_is_legal(grid.free, a[:1], a[1:2], m)[0])
-
-
-def advance_path(world: World, path: np.ndarray, pos: tuple[int, int]) -> Optional[np.ndarray]:
-    """The rest of ``path`` from the human at ``pos``: trimmed when ``pos`` lies on it, joined by
-    one move when ``pos`` is next to it (to the farthest such cell), else a fresh shortest path
-    to its last cell; ``None`` when the target cannot be reached."""
-    p = np.asarray(pos, dtype=np.int64)
-    if len(path) == 0:
-        return None
-    on = np.flatnonzero((path == p).all(1))
-    if on.size:
-        return path[on[-1]:]
-    close = np.flatnonzero(np.abs(path - p).max(1) <= 1)
-    for j in close[::-1]:
-        if _one_move(world, p, path[j]):
-            return np.vstack([p[None], path[j:]])
-    from hmars_rl.errors import MapError
-    from hmars_rl.world.paths import shortest_path
-
-    try:
-        return shortest_path(world.grid, (int(p[0]), int(p[1])), (int(path[-1, 0]), int(path[-1, 1])))
-    except MapError:
-        return None
 
 
 @dataclasses.dataclass
@@ -239,7 +206,7 @@ class Stabiliser:
         elif same_target(held, new, self.match_radius):
             if not self.enabled:  # the raw decision, target and path as they came
                 held.target_cell, held.target_region, held.region_key = new.target_cell, new.target_region, new.region_key
-            path = advance_path(self.world, held.path, pos) if self.enabled else new.path
+            path = advance_path(self.world.grid, held.path, pos) if self.enabled else new.path
             if path is None:
                 reason = "stale"
             else:
@@ -260,7 +227,7 @@ class Stabiliser:
             elif new.value > v_held + self.needed_margin(v_held):
                 reason = "better"
             else:
-                path = advance_path(self.world, held.path, pos)
+                path = advance_path(self.world.grid, held.path, pos)
                 if path is None:
                     reason = "stale"
                 else:

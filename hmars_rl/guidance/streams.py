@@ -18,7 +18,7 @@ into one message per human (:mod:`hmars_rl.guidance.message`):
 
 Modality and type can be changed during an episode (:meth:`TeamGuidance.set_modality`,
 :meth:`TeamGuidance.set_heatmap`, or scheduled by ``guidance.changes``). With
-``guidance.steer`` the hook given to :func:`~hmars_rl.evaluation.episode.run_episode` also
+``guidance.steer`` the hook given to :func:`~hmars_rl.rollout.episode.run_episode` also
 replaces each human's decision by the shown one, so a simulated human acts on what it is shown.
 """
 
@@ -260,7 +260,7 @@ class TeamGuidance:
 
     def hook(self, sink: Optional[Callable[[PlannerView, dict[str, dict]], None]] = None
              ) -> Callable[[PlannerView, dict[str, Decision]], None]:
-        """An ``on_step`` for :func:`~hmars_rl.evaluation.episode.run_episode`.
+        """An ``on_step`` for :func:`~hmars_rl.rollout.episode.run_episode`.
 
         Builds the messages, passes them to ``sink(view, messages)``, and with
         ``guidance.steer`` writes the shown decisions into the dict the loop reads its actions

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import importlib
 from typing import Any, Callable, Literal, Optional, Union
 
 import numpy as np
@@ -89,6 +90,20 @@ class Planner(abc.ABC):
 
 PLANNERS: dict[str, Callable[..., Planner]] = {}
 
+#: Where each planner is defined, by name. A planner registers itself when its module is first
+#: imported; naming modules by string lets this layer offer ``learned`` (defined with the
+#: policies, a layer above) without importing it.
+PLANNER_MODULES: dict[str, str] = {
+    "hmars": "hmars_rl.planning.hmars",
+    "mars": "hmars_rl.planning.mars",
+    "lhmoa": "hmars_rl.planning.lhmoa",
+    "oracle": "hmars_rl.planning.oracle",
+    "greedy": "hmars_rl.planning.baselines",
+    "lawnmower": "hmars_rl.planning.baselines",
+    "random": "hmars_rl.planning.baselines",
+    "learned": "hmars_rl.policies.planner",
+}
+
 
 def register(name: str) -> Callable[[type[Planner]], type[Planner]]:
     """Class decorator: make a planner available to :func:`make_planner` under ``name``."""
@@ -101,12 +116,19 @@ def register(name: str) -> Callable[[type[Planner]], type[Planner]]:
     return deco
 
 
-def make_planner(name: str, env_config: EnvConfig, **params: Any) -> Planner:
-    """The planner registered as ``name``; ConfigError naming the known ones otherwise."""
+def planner_class(name: str) -> Callable[..., Planner]:
+    """The class registered as ``name``, importing its module on first use; ConfigError naming the known ones."""
+    if name not in PLANNERS and name in PLANNER_MODULES:
+        importlib.import_module(PLANNER_MODULES[name])
     if name not in PLANNERS:
-        known = ", ".join(sorted(PLANNERS)) or "none registered"
+        known = ", ".join(sorted(set(PLANNERS) | set(PLANNER_MODULES)))
         raise ConfigError(f"planner: unknown planner {name!r} (known: {known})")
-    return PLANNERS[name](env_config, **params)
+    return PLANNERS[name]
+
+
+def make_planner(name: str, env_config: EnvConfig, **params: Any) -> Planner:
+    """The planner registered as ``name``, built for ``env_config`` with ``params``."""
+    return planner_class(name)(env_config, **params)
 
 
 # Move index of each (d_row, d_col) in {-1, 0, 1}^2.

@@ -100,7 +100,6 @@ from hmars_rl.envs.view import PlannerView
 from hmars_rl.errors import ConfigError
 from hmars_rl.planning.base import Alternative, Decision, Planner, per_world_cache, register
 from hmars_rl.planning.mars import (
-    Claims,
     WorldTables,
     _number,
     cell_density,

@@ -58,7 +58,7 @@ class LearnedPlanner(Planner):
         if policy is None:
             if checkpoint is None:
                 raise ConfigError("planner.learned: needs checkpoint=PATH")
-            from hmars_rl.trainers.train import load_policy
+            from hmars_rl.policies.checkpoint import load_policy
 
             policy = load_policy(checkpoint)
         check_temperatures(temperature, region_temperature, "planner.learned: ")

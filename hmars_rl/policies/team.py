@@ -21,7 +21,7 @@ from hmars_rl.envs.core import SearchCore
 from hmars_rl.policies.cell import CellPolicy
 from hmars_rl.policies.critic import CentralCritic
 from hmars_rl.policies.region import RegionPolicy, masked_logits, pool_by_world, region_pool_matrix
-from hmars_rl.trainers.config import PolicyConfig
+from hmars_rl.policies.config import PolicyConfig
 
 GROUPS = ("drones", "humans")
 

@@ -1,8 +1,8 @@
 """The leader-follower study of paper section 4.3.2, in simulation (DESIGN.md section 7).
 
-Every dyad is a simulated participant (``human_0``, a :class:`~hmars_rl.envs.teammates.HeatmapTeammate`
+Every dyad is a simulated participant (``human_0``, a :class:`~hmars_rl.humans.teammates.HeatmapTeammate`
 with parameters drawn per dyad from :class:`ParticipantConfig`'s ranges) and the study's
-confederate (``human_1``, a :class:`~hmars_rl.envs.teammates.Confederate`), with the drone
+confederate (``human_1``, a :class:`~hmars_rl.humans.teammates.Confederate`), with the drone
 teammates of the environment config, all guided by one planner (H-MARS by default). Each dyad
 plays one round per condition, within subjects:
 
@@ -296,25 +296,20 @@ def run_round(spec: RoundSpec, world, env_config, guidance_config, study: StudyC
     :param env_config: the simulator's config (its map section is ignored: ``world`` is used).
     :param guidance_config: the guidance; every stream's modality is set per condition.
     """
-    import hmars_rl.planning.registry  # noqa: F401  (registers every planner)
     from hmars_rl.analysis.fluency import fluency_metrics
-    from hmars_rl.envs.core import SearchCore
-    from hmars_rl.envs.teammates import Confederate, HeatmapTeammate
-    from hmars_rl.evaluation.episode import run_episode
+    from hmars_rl.humans.teammates import Confederate, HeatmapTeammate
+    from hmars_rl.rollout.episode import make_episode, run_episode
     from hmars_rl.guidance.streams import TeamGuidance
     from hmars_rl.guidance.switching import HeatmapSwitcher, Moment, apply_holder
-    from hmars_rl.planning import make_planner
 
     dt = float(guidance_config.step_seconds)
     cfg = dataclasses.replace(env_config, seed=spec.seed, max_steps=study.steps)
-    core = SearchCore(cfg, [world], 1)
+    ep = make_episode(cfg, study.planner, world=world, compliance=None)
+    core, planner = ep.core, ep.planner
     humans = [n for n, g in zip(core.agent_names, core.agent_group) if g == "humans"]
     if humans != [PARTICIPANT, CONFEDERATE]:
         raise ConfigError(f"env.humans.count: the study needs exactly 2 humans (participant and confederate), "
                           f"the config has {len(humans)}")
-    planner = make_planner(study.planner, cfg)
-    if hasattr(planner, "attach"):
-        planner.attach(core, 0)
     team = TeamGuidance(guidance_config, cfg, world, core.agent_names, core.agent_group)
     for name, m in modalities(spec.condition).items():
         team.set_modality(name, m)

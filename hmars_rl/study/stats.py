@@ -34,7 +34,7 @@ from typing import Iterable, Optional, Sequence
 
 import numpy as np
 
-from hmars_rl.evaluation.bench_task import mean_ci
+from hmars_rl.stats import mean_ci
 
 ALPHA = 0.05
 

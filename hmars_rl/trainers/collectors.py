@@ -147,7 +147,7 @@ class RolloutWorker:
             torch.set_num_threads(1)  # one core per collector: the learner and the other workers have the rest
             core = SearchCore(env_cfg, make_worlds(env_cfg, train_maps), n_envs)
         if policy is None:
-            from hmars_rl.trainers.train import build_policy, spec_from_dict
+            from hmars_rl.policies.checkpoint import build_policy, spec_from_dict
 
             policy = build_policy(spec_from_dict(spec), policy_cfg, seed)
         self.index, self.core, self.policy = index, core, policy

@@ -6,25 +6,7 @@ import dataclasses
 from typing import Literal
 
 from hmars_rl.config import check, check_at_least, fld
-
-
-@dataclasses.dataclass
-class PolicyConfig:
-    """Sizes of the learned networks."""
-
-    region_hidden: int = fld(16, "channels of the region policy's dilated convolutions")
-    cell_hidden: int = fld(128, "last hidden width of the cell policy")
-    cell_channels: int = fld(16, "channels of the cell policy's first convolution (the second has twice as many)")
-    critic_hidden: int = fld(128, "trunk width of the centralised critics")
-    option_timeout: int = fld(4, "steps after which a region option ends even before arrival (and a 'stay' option ends)")
-    region_draws: Literal["independent", "shared_by_humans"] = fld(
-        "shared_by_humans", "how the agents' sampled region choices are drawn: each from its own random number, or "
-                            "the humans of an environment from one shared number per step (each still from its own "
-                            "policy: the same marginals, but two humans whose policies agree go to the same region, "
-                            "where a dyadic defusal needs them both)")
-
-    def validate(self) -> None:
-        check_at_least(self, 1, "region_hidden", "cell_hidden", "cell_channels", "critic_hidden", "option_timeout")
+from hmars_rl.policies.config import PolicyConfig
 
 
 @dataclasses.dataclass

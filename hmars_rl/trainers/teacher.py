@@ -46,7 +46,6 @@ def _teacher_regions(decisions: list[dict], core, here: torch.Tensor) -> torch.T
 def rollout(env_config: EnvConfig, map_offsets: list[int], n_envs: int, steps: int, seed: int, region_every: int,
             learner: Optional[dict] = None, beta: float = 1.0) -> dict[str, np.ndarray]:
     """One teacher rollout (a worker's job); ``learner``: the state dict and config of a TeamPolicy."""
-    import hmars_rl.planning.registry  # noqa: F401
     from hmars_rl.envs.core import SearchCore
     from hmars_rl.envs.factory import build_grid, build_world
     from hmars_rl.envs.view import planner_view

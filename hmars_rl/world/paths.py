@@ -13,7 +13,7 @@ Moving AI ``.scen`` files (Sturtevant, "Benchmarks for Grid-Based Pathfinding", 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 from scipy.sparse.csgraph import breadth_first_order, dijkstra
@@ -312,3 +312,33 @@ def scenario_distances(grid: GridMap, scenarios: np.ndarray, *, slack: float | N
         bounds = None if slack is None else scenarios["optimal_length"][ok] + slack
         out[ok] = pair_distances(grid, s[ok], g[ok], bounds=bounds)
     return out
+
+
+def is_one_move(grid: GridMap, a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether cell ``b`` is one legal move (or no move) from cell ``a`` on ``grid``."""
+    d = np.asarray(b, dtype=np.int64) - np.asarray(a, dtype=np.int64)
+    if np.abs(d).max() > 1:
+        return False
+    m = int(np.flatnonzero((MOVES == d).all(1))[0])
+    a = np.asarray(a, dtype=np.int64)
+    return m < n_moves(grid.connectivity) and bool(step_is_legal(grid.free, a[:1], a[1:2], m)[0])
+
+
+def advance_path(grid: GridMap, path: np.ndarray, pos: tuple[int, int]) -> Optional[np.ndarray]:
+    """The rest of ``path`` from an agent at ``pos``: trimmed when ``pos`` lies on it, joined by
+    one move when ``pos`` is next to it (to the farthest such cell), else a fresh shortest path
+    to its last cell; ``None`` when the target cannot be reached."""
+    p = np.asarray(pos, dtype=np.int64)
+    if len(path) == 0:
+        return None
+    on = np.flatnonzero((path == p).all(1))
+    if on.size:
+        return path[on[-1]:]
+    close = np.flatnonzero(np.abs(path - p).max(1) <= 1)
+    for j in close[::-1]:
+        if is_one_move(grid, p, path[j]):
+            return np.vstack([p[None], path[j:]])
+    try:
+        return shortest_path(grid, (int(p[0]), int(p[1])), (int(path[-1, 0]), int(path[-1, 1])))
+    except MapError:
+        return None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import time
 from pathlib import Path
 
@@ -10,12 +11,13 @@ from tqdm import tqdm
 
 from hmars_rl.envs.core import sample_legal_actions
 from hmars_rl.envs.factory import build_grid, build_world, check_start_cells
+from hmars_rl.cli.common import add_common, env_config_for_map, write_json
 from hmars_rl.experiment import ExperimentConfig
 
 
 def run_demo(cfg: ExperimentConfig, *, progress: bool = True) -> dict:
     """Run the demo job of ``cfg`` and return its summary (also printed)."""
-    from hmars_rl.cli import world_summary
+    from hmars_rl.cli.world import world_summary
     from hmars_rl.envs.core import SearchCore
     from hmars_rl.envs.view import planner_view
     from hmars_rl.guidance.render import render_belief_from_view, render_partition
@@ -71,3 +73,25 @@ def run_demo(cfg: ExperimentConfig, *, progress: bool = True) -> dict:
     for name, path in pictures.items():
         print(f"{name}: {path}")
     return summary
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = env_config_for_map(args)
+    if args.out:
+        cfg.demo.out = args.out
+    if args.steps is not None:
+        cfg.demo.steps = args.steps
+    cfg.demo.validate()
+    summary = run_demo(cfg, progress=not args.quiet)
+    write_json(args.json or str(Path(cfg.demo.out) / "summary.json"), summary)
+    return 0
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("demo", help="the main job for now: map, partition, batched random simulation, pictures")
+    p.add_argument("--map", default=None, help="a named/file map instead of the config's procedural one")
+    p.add_argument("--out", default=None, help="output folder (default: demo.out of the config)")
+    p.add_argument("--steps", type=int, default=None, help="steps to simulate")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_common(p)
+    p.set_defaults(func=run)

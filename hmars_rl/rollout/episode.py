@@ -12,15 +12,18 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from typing import Callable, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 import torch
 
+from hmars_rl.envs.config import EnvConfig
 from hmars_rl.envs.core import SearchCore
-from hmars_rl.envs.humans import FollowerHuman
+from hmars_rl.envs.factory import make_core
 from hmars_rl.envs.view import PlannerView, planner_view
-from hmars_rl.planning.base import Decision, Planner
+from hmars_rl.humans.follower import FollowerHuman
+from hmars_rl.planning.base import Decision, Planner, make_planner
+from hmars_rl.world import World
 
 
 @dataclasses.dataclass
@@ -50,6 +53,36 @@ class EpisodeLog:
             "replan_ms_median": float(np.median(rs) * 1000),
             "replan_ms_p95": float(np.percentile(rs, 95) * 1000),
         }
+
+
+@dataclasses.dataclass
+class Episode:
+    """What one episode is played with: a batch-1 core, its planner (attached when it reads the
+    core) and the simulated humans by agent index."""
+
+    core: SearchCore
+    planner: Planner
+    humans: dict[int, FollowerHuman]
+
+
+def make_episode(env_config: EnvConfig, planner: str, *, world: Optional[World] = None, seed: Optional[int] = None,
+                 max_steps: Optional[int] = None, planner_params: Optional[dict[str, Any]] = None,
+                 compliance: Optional[float] = 1.0, human_seed: int = 0) -> Episode:
+    """The set-up of one episode: the config with ``seed`` and ``max_steps`` applied, a batch-1 core
+    on ``world`` (default: the config's own map), the planner registered as ``planner`` (attached to
+    the core: the oracle reads the hidden mines, the learned team acts on it) and one
+    :class:`FollowerHuman` of ``compliance`` per human, seeded ``human_seed + index``
+    (``compliance=None``: no simulated humans, the caller brings its own).
+    """
+    changes = {k: v for k, v in (("seed", seed), ("max_steps", max_steps)) if v is not None}
+    cfg = dataclasses.replace(env_config, **changes) if changes else env_config
+    core = SearchCore(cfg, [world], 1) if world is not None else make_core(cfg, 1)
+    chosen = make_planner(planner, cfg, **(planner_params or {}))
+    if hasattr(chosen, "attach"):
+        chosen.attach(core, 0)
+    humans = {} if compliance is None else {i: FollowerHuman(compliance, seed=human_seed + i)
+                                            for i, g in enumerate(core.agent_group) if g == "humans"}
+    return Episode(core, chosen, humans)
 
 
 def run_episode(

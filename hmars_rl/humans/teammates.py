@@ -3,8 +3,8 @@
 Three models of a human who acts on the guidance it is shown. They are models with stated
 parameters, not data about people: every number below is an assumption of the simulation.
 All take their randomness from their own seeded generator and have the interface of
-:class:`~hmars_rl.envs.humans.FollowerHuman` (``act(view, agent, decision, env_config)``), so
-:func:`~hmars_rl.evaluation.episode.run_episode` plays them as it plays any simulated human.
+:class:`~hmars_rl.humans.follower.FollowerHuman` (``act(view, agent, decision, env_config)``), so
+:func:`~hmars_rl.rollout.episode.run_episode` plays them as it plays any simulated human.
 
 - :class:`ArrowsTeammate`: **arrows only**. Follows the prescriptive guidance (the decision's
   action) with probability ``compliance``; otherwise defuses when a confirmed mine is in reach
@@ -42,7 +42,7 @@ from typing import Any, Optional
 import numpy as np
 
 from hmars_rl.envs.config import EnvConfig
-from hmars_rl.envs.humans import FollowerHuman
+from hmars_rl.humans.follower import FollowerHuman
 from hmars_rl.envs.view import PlannerView
 from hmars_rl.config import check, check_probability
 from hmars_rl.planning.base import Decision, can_defuse_now, defuse_action, move_action
@@ -244,12 +244,12 @@ class HeatmapTeammate(ArrowsTeammate):
     def _walk(self, view: PlannerView, pos: tuple[int, int], goal: tuple[int, int], agent: int,
               env_config: EnvConfig) -> int:
         """The next move along a shortest path to ``goal`` (kept between steps)."""
-        from hmars_rl.guidance.stability import advance_path
+        from hmars_rl.world.paths import advance_path
         from hmars_rl.world.paths import shortest_path
 
         if self.path is None or tuple(self.path[-1]) != tuple(goal):
             self.path = shortest_path(view.world.grid, pos, goal)
-        rest = advance_path(view.world, self.path, pos)
+        rest = advance_path(view.world.grid, self.path, pos)
         if rest is None or len(rest) < 2:
             self.target = None  # nothing left to walk: choose again next step
             return self.greedy_move(view, agent, env_config)

@@ -14,13 +14,12 @@ import dataclasses
 import json
 from pathlib import Path
 
+from hmars_rl.cli.common import add_common, env_config_for_map, write_json
 from hmars_rl.errors import ConfigError
 
 
-def add_guide_parser(subparsers) -> argparse.ArgumentParser:
+def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register the ``guide`` verb on the ``hmars`` subparsers."""
-    from hmars_rl.cli import _common
-
     p = subparsers.add_parser("guide", help="guidance per human: messages, minimaps, Fig. 2; --compare: paper 4.2")
     p.add_argument("--map", default=None, help="a named/file map instead of the config's procedural one")
     p.add_argument("--planner", default="hmars", help="the planner whose decisions are turned into guidance")
@@ -52,8 +51,8 @@ def add_guide_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--markdown", default=None, metavar="MD", help="compare: also write the table as Markdown")
     p.add_argument("--schema", default=None, metavar="PATH", help="write the message JSON schema to PATH and stop")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    _common(p)
-    p.set_defaults(func=cmd_guide)
+    add_common(p)
+    p.set_defaults(func=run)
     return p
 
 
@@ -95,9 +94,7 @@ def guidance_config(args: argparse.Namespace, cfg):
 
 
 def _experiment(args: argparse.Namespace):
-    from hmars_rl.cli import _env_config_for_map
-
-    cfg = _env_config_for_map(args)
+    cfg = env_config_for_map(args)
     if args.humans is not None:
         if args.humans < 1:
             raise ConfigError(f"--humans: guidance needs at least 1 human, got {args.humans}")
@@ -114,10 +111,8 @@ def _experiment(args: argparse.Namespace):
     return cfg
 
 
-def cmd_guide(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     """Run ``hmars guide`` (see the module docstring); returns the exit code."""
-    from hmars_rl.cli import write_json
-
     if args.schema:
         from hmars_rl.guidance.message import message_schema
 
@@ -167,26 +162,18 @@ def run_guided_episode(args: argparse.Namespace, cfg, gcfg) -> dict:
     """One episode with guidance; writes messages, minimaps and Fig. 2 under ``args.out``."""
     from tqdm import tqdm
 
-    import hmars_rl.planning.registry  # noqa: F401  (registers every planner)
-    from hmars_rl.envs.factory import make_core
-    from hmars_rl.envs.humans import FollowerHuman
-    from hmars_rl.evaluation.episode import run_episode
+    from hmars_rl.rollout.episode import make_episode, run_episode
     from hmars_rl.guidance.frames import save_gif, save_mp4
     from hmars_rl.guidance.minimap import for_gif, pmf_scale, stream_frame
     from hmars_rl.guidance.render import render_belief_from_view
     from hmars_rl.guidance.streams import MessageWriter, TeamGuidance
-    from hmars_rl.planning import make_planner
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    core = make_core(cfg.env, 1)
     params = {"checkpoint": args.checkpoint} if args.planner == "learned" else {}
-    planner = make_planner(args.planner, cfg.env, **params)
-    if hasattr(planner, "attach"):  # the oracle reads the hidden mines; the learned team acts on the core
-        planner.attach(core, 0)
+    ep = make_episode(cfg.env, args.planner, planner_params=params, compliance=args.compliance, human_seed=cfg.env.seed)
+    core, planner, humans = ep.core, ep.planner, ep.humans
     team = TeamGuidance(gcfg, cfg.env, core.worlds[0], core.agent_names, core.agent_group)
-    humans = {i: FollowerHuman(args.compliance, seed=cfg.env.seed + i)
-              for i, g in enumerate(core.agent_group) if g == "humans"}
     steps = args.steps or cfg.env.max_steps
     fig2_step = args.fig2_step if args.fig2_step is not None else steps // 2
     writer = MessageWriter(out / "messages.jsonl", validate=args.validate)

@@ -1,0 +1,27 @@
+"""``hmars export``: ONNX models, metadata and hierarchy arrays for a study simulator."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from hmars_rl.cli.common import add_common, write_json
+
+
+
+def run(args: argparse.Namespace) -> int:
+    from hmars_rl.export.onnx_export import export_checkpoint
+
+    summary = export_checkpoint(args.checkpoint, args.out, map_name=args.map, maps_dir=args.maps_dir)
+    print(json.dumps(summary, indent=1))
+    write_json(args.json, summary)
+    return 0
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("export", help="ONNX models + metadata + hierarchy arrays for a study simulator")
+    p.add_argument("checkpoint", help="a ckpt_*.pt file written by hmars train")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--map", default=None, help="the map whose hierarchy arrays to export (default: the training map)")
+    add_common(p)
+    p.set_defaults(func=run)

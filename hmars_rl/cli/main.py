@@ -1,0 +1,37 @@
+"""The ``hmars`` command: ``hmars <verb> --help`` for each verb, one module per verb.
+
+A user's mistake (bad map, bad config value) prints one ``hmars: error: ...`` line and exits
+with code 2; results go to stdout and, with ``--json PATH``, to a machine-readable file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Optional, Sequence
+
+from hmars_rl.cli import bench, demo, eval, export, guide, run, study, train, world
+from hmars_rl.errors import HmarsError
+
+VERBS = (world, demo, run, bench, train, eval, export, guide, study)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hmars", description="H-MARS: hierarchical multi-agent search teams")
+    sub = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
+    for verb in VERBS:
+        verb.add_parser(sub)
+    return parser
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except HmarsError as exc:
+        print(f"hmars: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("hmars: interrupted", file=sys.stderr)
+        return 130
