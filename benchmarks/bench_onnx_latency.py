@@ -29,8 +29,8 @@ from hmars_rl.envs.core import SearchCore
 from hmars_rl.evaluation.bench_planners import make_bench_world
 from hmars_rl.export.onnx_export import export_team
 from hmars_rl.policies.team import TeamSpec
-from hmars_rl.trainers.config import PolicyConfig
-from hmars_rl.trainers.train import build_policy
+from hmars_rl.policies.config import PolicyConfig
+from hmars_rl.policies.checkpoint import build_policy
 
 TARGET_MS = 2.0
 

@@ -36,7 +36,7 @@ def main() -> None:
     from hmars_rl.policies.team import TeamSpec
     from hmars_rl.trainers.collectors import Collectors
     from hmars_rl.trainers.config import CollectorConfig
-    from hmars_rl.trainers.train import build_policy
+    from hmars_rl.policies.checkpoint import build_policy
 
     exp = load_config(args.config)
     torch.set_num_threads(exp.train.threads)

@@ -41,7 +41,7 @@ def main() -> None:
     from hmars_rl.trainers.collectors import Collectors
     from hmars_rl.trainers.config import CollectorConfig
     from hmars_rl.trainers.mappo import MAPPOTrainer
-    from hmars_rl.trainers.train import build_policy
+    from hmars_rl.policies.checkpoint import build_policy
 
     exp = load_config(args.config)
     threads = args.threads or exp.train.threads

@@ -41,7 +41,7 @@ def main() -> None:
     from hmars_rl.envs.symmetry import augment_cells
     from hmars_rl.policies.team import TeamPolicy, TeamSpec
     from hmars_rl.trainers import bc
-    from hmars_rl.trainers.config import PolicyConfig
+    from hmars_rl.policies.config import PolicyConfig
 
     exp, parts = teacher_rollouts(args, "cell")
     env, tc = exp.env, exp.train.teacher

@@ -34,7 +34,7 @@ def _episode(job: tuple) -> dict:
     from hmars_rl.planning import make_planner
     from hmars_rl.policies.team import agent_regions, sample
     from hmars_rl.trainers.teacher import _teacher_regions
-    from hmars_rl.trainers.train import load_policy
+    from hmars_rl.policies.checkpoint import load_policy
 
     env, offset, seed, steps, checkpoint, mode = job
     torch.set_num_threads(1)
@@ -78,10 +78,10 @@ def main() -> None:
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
 
-    from hmars_rl.evaluation.bench_task import mean_ci
-    from hmars_rl.evaluation.evaluate import paired_ratio
+    from hmars_rl.stats import mean_ci
+    from hmars_rl.stats import paired_ratio
     from hmars_rl.experiment import load_config
-    from hmars_rl.trainers.train import env_of_checkpoint
+    from hmars_rl.policies.checkpoint import env_of_checkpoint
 
     env = env_of_checkpoint(args.checkpoint)
     held = dataclasses.replace(env, map=dataclasses.replace(env.map, seed=load_config().train.eval.heldout_seed))

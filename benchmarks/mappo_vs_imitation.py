@@ -94,7 +94,8 @@ def run_variant(imitation: str, work: Path, name: str, overrides: dict, iteratio
     per-iteration training-episode means of defused mines."""
     from hmars_rl.config import from_dict
     from hmars_rl.experiment import ExperimentConfig
-    from hmars_rl.trainers.checkpoint import checkpoint_files, load_checkpoint
+    from hmars_rl.policies.checkpoint import load_checkpoint
+    from hmars_rl.trainers.run import checkpoint_files
     from hmars_rl.trainers.train import start_from_imitation, train
 
     cfg = dict(load_checkpoint(imitation)["config"])
@@ -176,7 +177,7 @@ def main() -> None:
     import numpy as np
 
     from hmars_rl.evaluation.evaluate import compare_to_first, evaluate, format_comparison
-    from hmars_rl.trainers.train import env_of_checkpoint
+    from hmars_rl.policies.checkpoint import env_of_checkpoint
 
     missing = [path for _, path in args.reference if not Path(path).is_file()]
     if missing or not Path(args.imitation).is_file():

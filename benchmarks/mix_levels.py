@@ -27,7 +27,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from hmars_rl.errors import CheckpointError
-    from hmars_rl.trainers.checkpoint import mix_levels, save_checkpoint
+    from hmars_rl.policies.checkpoint import mix_levels, save_checkpoint
 
     try:
         payload = mix_levels(args.base, args.donor, args.take)

@@ -30,7 +30,7 @@ def main() -> None:
 
     import torch
 
-    from hmars_rl.trainers.checkpoint import load_checkpoint
+    from hmars_rl.policies.checkpoint import load_checkpoint
 
     a, b = load_checkpoint(args.first), load_checkpoint(args.second)
     pa, pb = a["policy"], b["policy"]

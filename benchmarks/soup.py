@@ -23,7 +23,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from hmars_rl.errors import CheckpointError
-    from hmars_rl.trainers.checkpoint import average_policies, save_checkpoint
+    from hmars_rl.policies.checkpoint import average_policies, save_checkpoint
 
     try:
         payload = average_policies(args.checkpoints)

@@ -32,7 +32,7 @@ def rollout(checkpoint: str, n_envs: int, first_map: int, steps: int, seed: int)
     from hmars_rl.policies.region import masked_logits, pool_by_world
     from hmars_rl.policies.team import agent_regions, region_mask, region_pools
     from hmars_rl.trainers.teacher import _teacher_regions
-    from hmars_rl.trainers.train import env_of_checkpoint, load_policy
+    from hmars_rl.policies.checkpoint import env_of_checkpoint, load_policy
 
     env, policy = env_of_checkpoint(checkpoint), load_policy(checkpoint).eval()
     worlds = [build_world(build_grid(env.map, seed_offset=first_map + i), env.hierarchy) for i in range(n_envs)]

@@ -33,7 +33,7 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
-    from hmars_rl.evaluation.episode import run_episode
+    from hmars_rl.rollout.episode import run_episode
     from hmars_rl.evaluation.evaluate import episode_setup
     from hmars_rl.experiment import load_config
 

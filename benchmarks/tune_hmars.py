@@ -42,7 +42,8 @@ import time
 from pathlib import Path
 from typing import Any, Optional, Sequence
 
-from hmars_rl.evaluation.bench_task import _episode, mean_ci, summarise
+from hmars_rl.evaluation.bench_task import _episode, summarise
+from hmars_rl.stats import mean_ci
 from hmars_rl.planning import hmars as hm
 
 MAPS = ("random100", "city200")
