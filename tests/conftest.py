@@ -10,17 +10,6 @@ from hmars_rl.world.grid import GridMap
 from hmars_rl.world.hierarchy import build_hierarchy
 
 
-def load_benchmark(name: str):
-    """benchmarks/<name>.py as a module (benchmarks/ is not a package)."""
-    import importlib.util
-    from pathlib import Path
-
-    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    return bench
-
-
 def make_world(height: int = 20, width: int = 33, seed: int = 0, density: float = 0.2, connectivity: int = 4) -> World:
     free = np.random.default_rng(seed).random((height, width)) > density
     grid = GridMap.from_occupancy(free, name=f"rand{height}x{width}", connectivity=connectivity)

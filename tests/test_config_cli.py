@@ -29,20 +29,20 @@ def test_default_yaml_loads_and_round_trips(tmp_path):
     assert from_dict(ExperimentConfig, yaml.safe_load(dump_yaml(cfg))) == cfg
 
 
-@pytest.mark.parametrize("path", ["configs/long.yaml", "benchmarks/configs/region_hidden32.yaml",
-                                  "benchmarks/configs/validation.yaml", "benchmarks/configs/no_mask_idle.yaml",
-                                  "benchmarks/configs/independent_draws.yaml", "benchmarks/configs/validation_window7.yaml"])
+@pytest.mark.parametrize("path", ["configs/long.yaml", "experiments/configs/region_hidden32.yaml",
+                                  "experiments/configs/validation.yaml", "experiments/configs/no_mask_idle.yaml",
+                                  "experiments/configs/independent_draws.yaml", "experiments/configs/validation_window7.yaml"])
 def test_benchmark_configs_differ_from_the_default_only_where_they_say(path):
     root = Path(__file__).resolve().parent.parent
     cfg, default = to_dict(load_config(root / path)), to_dict(load_config())
     changed = {f"{s}.{k}" for s in ("env", "train") for k, v in cfg[s].items() if v != default[s][k]}
     expected = {"configs/long.yaml": {"train.name", "train.train_maps", "train.checkpoint_every", "train.teacher",
                                       "train.ppo"},
-                "benchmarks/configs/region_hidden32.yaml": {"train.name", "train.policy", "train.eval"},
-                "benchmarks/configs/validation.yaml": {"train.eval"},
-                "benchmarks/configs/no_mask_idle.yaml": {"env.defuse", "train.eval"},
-                "benchmarks/configs/independent_draws.yaml": {"env.defuse", "train.eval", "train.policy"},
-                "benchmarks/configs/validation_window7.yaml": {"env.observation", "train.eval"}}[path]
+                "experiments/configs/region_hidden32.yaml": {"train.name", "train.policy", "train.eval"},
+                "experiments/configs/validation.yaml": {"train.eval"},
+                "experiments/configs/no_mask_idle.yaml": {"env.defuse", "train.eval"},
+                "experiments/configs/independent_draws.yaml": {"env.defuse", "train.eval", "train.policy"},
+                "experiments/configs/validation_window7.yaml": {"env.observation", "train.eval"}}[path]
     assert changed == expected
     assert load_config(root / path).train.ppo.epochs == 1  # the default's schedule, no pin
 

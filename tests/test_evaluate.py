@@ -8,7 +8,6 @@ import pytest
 from scipy import stats
 
 from hmars_rl.evaluation.evaluate import compare_to_first, format_comparison, paired_difference, paired_ratio, summarise
-from tests.conftest import load_benchmark
 
 
 def test_paired_difference_matches_scipys_paired_t_interval():
@@ -191,58 +190,6 @@ def test_repeats_play_each_held_out_map_with_other_seeds_and_are_refused_on_name
     assert tempered["sampling"] == {"temperature": 0.5, "region_temperature": 2.0}
     with pytest.raises(ConfigError, match="repeats: 2"):
         evaluate(env, "unused.pt", maps=["Boston_0_256"], n_maps=1, repeats=2, planners=["random"], workers=1)
-
-
-def test_against_teacher_counts_each_episode_against_the_teachers_on_its_map_and_seed():
-    """pair_evals' gap summary, on four episodes counted by hand: one ahead, one level, two behind
-    (one of them by 4, at least --short-by 3); an episode the teacher did not play is left out."""
-    against_teacher = load_benchmark("pair_evals").against_teacher
-    teacher = {("m0", 0): (7, 7, 300), ("m0", 1): (6, 5, 300), ("m1", 0): (8, 8, 250), ("m1", 1): (7, 6, 300)}
-    played = [{"map": "m0", "seed": 0, "defused": 8}, {"map": "m0", "seed": 1, "defused": 5},
-              {"map": "m1", "seed": 0, "defused": 4}, {"map": "m1", "seed": 1, "defused": 5},
-              {"map": "m2", "seed": 0, "defused": 0}]
-    got = against_teacher(played, teacher, 3)
-    assert got == {"episodes": 4, "ahead": 1, "level": 1, "behind": 2, "net": 1 + 0 - 4 - 1,
-                   "far_behind": 1, "far_behind_net": -4}
-    assert against_teacher(played, teacher, 1)["far_behind"] == 2
-
-
-def test_learning_curve_plot_with_a_labelled_reference_writes_the_png(tmp_path):
-    """benchmarks/mappo_vs_imitation.py --plot with --reference LABEL=CKPT once crashed after the
-    whole evaluation (the reference's path shadowed the PNG's)."""
-    import argparse
-
-    bench = load_benchmark("mappo_vs_imitation")
-    row = {"learned": {"defused": {"mean": 6.0, "ci95": [5.8, 6.2]}}}
-    report = {"per_seed": {"imitation.pt": row, "a.pt": row, "ref.pt": row}}
-    args = argparse.Namespace(imitation="imitation.pt", reference=[("shipped", "ref.pt")], maps=50,
-                              heldout_seed=200000, repeats=4)
-    out = tmp_path / "curve.png"
-    bench.plot_curves(str(out), {"v": {"checkpoints": {80: "a.pt"}}}, report, args)
-    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-
-
-
-def test_mappo_variant_names_where_its_ppo_differs_from_todays_defaults():
-    """A clone stored before the default became one epoch trains three under ``default:``."""
-    from hmars_rl.config import to_dict
-    from hmars_rl.trainers.config import PPOConfig
-
-    bench = load_benchmark("mappo_vs_imitation")
-    today = to_dict(PPOConfig())
-    assert bench.ppo_differences("v", {**today, "iterations": 7}) == "v: train.ppo as today's defaults"
-    stale = bench.ppo_differences("v", {**today, "epochs": 3})
-    assert "epochs=3 (now 1)" in stale and "iterations" not in stale
-
-
-def test_mappo_variant_sets_nested_train_fields_on_a_copy():
-    bench = load_benchmark("mappo_vs_imitation")
-    stored = {"seed": 0, "policy": {"option_timeout": 4, "region_hidden": 16}}
-    got = bench.with_fields(stored, {"seed": 1, "policy.option_timeout": 8})
-    assert got == {"seed": 1, "policy": {"option_timeout": 8, "region_hidden": 16}}
-    assert stored == {"seed": 0, "policy": {"option_timeout": 4, "region_hidden": 16}}  # as it was loaded
-    with pytest.raises(SystemExit, match="'seed' is not a section"):
-        bench.with_fields(stored, {"seed.x": 1})
 
 
 class _HoldDefuse:

@@ -19,7 +19,27 @@ import pytest
 from hmars_rl.world import metis_process
 from hmars_rl.world.hierarchy import build_hierarchy
 from hmars_rl.world.maps import load_map
-from tests.conftest import load_benchmark
+
+# A C thread that calls libc's rand() in a loop, as gRPC's event_engine thread does in this process
+# after the Ray tests.
+_SPIN_C = r"""
+#include <pthread.h>
+#include <stdlib.h>
+static volatile int stop_flag = 0;
+static pthread_t thread;
+static void *spin(void *arg) { while (!stop_flag) rand(); return NULL; }
+void start_spin(void) { stop_flag = 0; pthread_create(&thread, NULL, spin, NULL); }
+void stop_spin(void) { stop_flag = 1; pthread_join(thread, NULL); }
+"""
+
+
+def compile_spin(folder: Path) -> Path:
+    cc = shutil.which("cc") or shutil.which("gcc")
+    src, lib = folder / "spin.c", folder / "libspin.so"
+    src.write_text(_SPIN_C)
+    subprocess.run([cc, "-shared", "-fPIC", "-O2", "-o", str(lib), str(src), "-lpthread"], check=True)
+    return lib
+
 
 _IN_FRESH_PROCESS = """
 import hashlib, sys
@@ -58,12 +78,11 @@ def test_the_helper_gives_in_process_metis_parts(boston) -> None:
 def test_a_native_rand_thread_changes_in_process_metis_but_not_a_build(boston) -> None:
     if shutil.which("cc") is None and shutil.which("gcc") is None:
         pytest.skip("needs a C compiler for the rand() thread")
-    bench = load_benchmark("metis_rand_threads")
     quiet = hierarchy_digests(build_hierarchy(boston, levels=3, seed=0))
     g = boston.graph
     quiet_in_process = digest(metis_process.part_graph(g.indptr, g.indices, 218, 0))
     with tempfile.TemporaryDirectory() as tmp:
-        spin = ctypes.CDLL(str(bench.compile_library(Path(tmp), "spin", bench._SPIN_C)))
+        spin = ctypes.CDLL(str(compile_spin(Path(tmp))))
         spin.start_spin()
         try:
             builds = [hierarchy_digests(build_hierarchy(boston, levels=3, seed=0)) for _ in range(2)]

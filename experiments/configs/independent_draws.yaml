@@ -1,5 +1,5 @@
-# benchmarks/configs/validation.yaml without env.defuse.mask_idle: the 2026-12-17 ablation
-# (docs/BENCHMARKS.md, "The split-defusal deadlock"), validation maps 200000+.
+# experiments/configs/validation.yaml without env.defuse.mask_idle and with independent region
+# draws: the 2026-12-17 ablation (docs/BENCHMARKS.md, "The split-defusal deadlock").
 # Every field is documented in hmars_rl/envs/config.py and hmars_rl/experiment.py.
 env:
   map:
@@ -75,7 +75,7 @@ train:                      # `make train`: imitation of tabular H-MARS, then MA
     cell_channels: 16
     critic_hidden: 128
     option_timeout: 4       # a region option ends on arrival or after 4 steps
-    region_draws: shared_by_humans   # the humans draw their region choices from one number per step
+    region_draws: independent   # the ablation: each human draws its region alone
   teacher:
     envs: 64
     steps: 300

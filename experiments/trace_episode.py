@@ -6,7 +6,7 @@ mine advanced (a dyadic defusal needs both humans at the mine: a lone defuser on
 humans were each in defuse range of an open mine and of no common one, so neither could advance.
 What found the split-defusal deadlock of 2026-12-17 (docs/BENCHMARKS.md)::
 
-    python benchmarks/trace_episode.py checkpoints/default.pt --map-offset 0 --seed 50
+    python experiments/trace_episode.py checkpoints/default.pt --map-offset 0 --seed 50
 
 The episode is the one ``hmars eval`` plays for held-out map ``procedural+OFFSET`` and episode
 seed ``SEED`` (``--heldout-seed`` as ``train.eval.heldout_seed``; the default config's test maps).

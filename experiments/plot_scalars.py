@@ -1,7 +1,7 @@
 """TensorBoard scalars of several runs against the iteration, one panel per tag, for a figure
 in the docs (what located the long run's late collapse, docs/BENCHMARKS.md)::
 
-    .venv/bin/python benchmarks/plot_scalars.py long=runs/long_deadlock anneal=runs/long_variants/anneal \\
+    .venv/bin/python experiments/plot_scalars.py long=runs/long_deadlock anneal=runs/long_variants/anneal \\
         --tags losses/drones/cell_kl_teacher charts/episode_defused --last 200 --smooth 10 --out docs/long_lr_schedule.png
 
 A run is ``LABEL=FOLDER`` (every ``events.out.tfevents.*`` in the folder, later files overriding

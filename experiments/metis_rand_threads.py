@@ -1,7 +1,7 @@
 """Does a native thread calling libc's ``rand()`` change METIS's regions? (docs/BENCHMARKS.md,
 "METIS hierarchy")::
 
-    .venv/bin/python benchmarks/metis_rand_threads.py
+    .venv/bin/python experiments/metis_rand_threads.py
 
 Partitions Boston_0_256 without and then with a C thread that calls ``rand()`` in a loop (a small
 pthread library compiled with ``cc``), two ways, and prints a digest of each result:
@@ -17,7 +17,7 @@ small counting shim) and prints, per process and thread name, how often ``rand()
 which threads of a process would perturb a METIS build. What found gRPC's ``event_engine``
 thread in the pytest process after the Ray collector tests::
 
-    .venv/bin/python benchmarks/metis_rand_threads.py --who-calls \
+    .venv/bin/python experiments/metis_rand_threads.py --who-calls \
         .venv/bin/python -m pytest -q -p no:cacheprovider tests/test_collectors.py
 """
 

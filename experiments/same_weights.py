@@ -5,7 +5,7 @@ they were: train the same config with the code before and after, then compare::
     git worktree add /tmp/before COMMIT      # the code before; copy bitcheck.yaml there if it predates it
     (cd /tmp/before && PYTHONPATH=/tmp/before /work/main/.venv/bin/python -m hmars_rl.cli train \
         --config benchmarks/configs/bitcheck.yaml --name bitcheck_before)
-    python benchmarks/same_weights.py /tmp/before/runs/bitcheck_before/checkpoints/ckpt_2944.pt \
+    python experiments/same_weights.py /tmp/before/runs/bitcheck_before/checkpoints/ckpt_2944.pt \
         runs/bitcheck_after/checkpoints/ckpt_2944.pt
 
 Run the code before from its own folder: ``python -m`` puts the current folder first on

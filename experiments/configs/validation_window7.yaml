@@ -1,5 +1,5 @@
-# benchmarks/configs/validation.yaml without env.defuse.mask_idle and with independent region
-# draws: the 2026-12-17 ablation (docs/BENCHMARKS.md, "The split-defusal deadlock").
+# experiments/configs/validation.yaml with observation.window_radius 7 (15 x 15 windows; the teacher's
+# phase-1 window follows it): the wider-window probe of 2026-12-17 (docs/BENCHMARKS.md).
 # Every field is documented in hmars_rl/envs/config.py and hmars_rl/experiment.py.
 env:
   map:
@@ -45,7 +45,7 @@ env:
     mode: dyadic            # paper 4.3: both humans within the radius, both defusing
     radius: 1.5
     steps: 3
-    mask_idle: false        # the ablation: a lone human may hold defuse at a dyadic mine
+    mask_idle: true         # defuse only where it advances a mine: a lone human waits by staying
   reward:
     confirm: 1.0
     defuse: 5.0
@@ -53,7 +53,7 @@ env:
     time_penalty: 0.01
   observation:
     global_size: 32
-    window_radius: 5
+    window_radius: 7
   max_steps: 300
   seed: 0
 demo:
@@ -75,7 +75,7 @@ train:                      # `make train`: imitation of tabular H-MARS, then MA
     cell_channels: 16
     critic_hidden: 128
     option_timeout: 4       # a region option ends on arrival or after 4 steps
-    region_draws: independent   # the ablation: each human draws its region alone
+    region_draws: shared_by_humans   # the humans draw their region choices from one number per step
   teacher:
     envs: 64
     steps: 300
