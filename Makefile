@@ -29,8 +29,13 @@ demo: $(STAMP)
 train: $(STAMP)
 	$(BIN)/hmars train --config $(CONFIG)
 
+# The quick figures of docs/BENCHMARKS.md (a few minutes in all), written to results/; the
+# long ones (training throughput, the task benchmark, the study) have their commands there.
 bench: $(STAMP)
-	$(BIN)/hmars bench env --json docs/bench_env.json
+	$(BIN)/hmars bench env --json results/bench_env.json
+	$(BIN)/hmars bench planners --planners hmars --maps Boston_0_256 Boston_0_1024 --replans 20 --threads 1 \
+	    --json results/bench_planners_hmars_tuned.json
+	$(BIN)/python benchmarks/bench_onnx_latency.py --json results/bench_onnx.json
 
 clean:
 	rm -rf $(VENV) out runs .pytest_cache

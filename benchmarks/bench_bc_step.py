@@ -4,7 +4,7 @@ Region samples (the 9-channel global + regional images) and cell samples (the eg
 windows) cost very different amounts per step; this is what ``train.teacher.region_every``
 trades against::
 
-    .venv/bin/python benchmarks/bench_bc_step.py --json docs/bench_bc_step.json
+    .venv/bin/python benchmarks/bench_bc_step.py --json results/bench_bc_step.json
 """
 
 from __future__ import annotations

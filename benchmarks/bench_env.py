@@ -1,4 +1,4 @@
-"""Simulator throughput benchmark (issue 2): `python benchmarks/bench_env.py --json docs/bench_env.json`.
+"""Simulator throughput benchmark (issue 2): `python benchmarks/bench_env.py --json results/bench_env.json` (what `make bench` runs).
 
 The same as `hmars bench env`; kept here so every benchmark lives in benchmarks/.
 """

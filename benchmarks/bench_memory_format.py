@@ -2,7 +2,7 @@
 layer and per network, at the batch sizes the rollout and the update give them (milliseconds,
 median of ``--repeats``, one torch thread by default)::
 
-    .venv/bin/python benchmarks/bench_memory_format.py --json docs/bench_memory_format.json
+    .venv/bin/python benchmarks/bench_memory_format.py --json results/bench_memory_format.json
 
 The region and cell policies convert their input to channels-last (``hmars_rl/policies``): oneDNN
 runs these few-channel convolutions (10 in, 16, 1 out) much faster in that layout. This measures

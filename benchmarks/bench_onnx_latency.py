@@ -4,9 +4,9 @@ One decision is what the study simulator runs when every agent decides at once: 
 models (2 drones, 2 humans: a batch of 2 each) and both cell models (a batch of 2 each), on
 Boston_0_256 with real observations of the simulator, onnxruntime on one intra-op thread.
 Weights are random (the latency does not depend on them). Prints one JSON line; writes
-``--json`` (default docs/bench_onnx.json). Usage::
+``--json`` (default results/bench_onnx.json). Usage::
 
-    python benchmarks/bench_onnx_latency.py [--map Boston_0_256] [--calls 500] [--json docs/bench_onnx.json]
+    python benchmarks/bench_onnx_latency.py [--map Boston_0_256] [--calls 500] [--json results/bench_onnx.json]
 """
 
 from __future__ import annotations
@@ -107,7 +107,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--map", default="Boston_0_256", help="map name (hmars_rl.evaluation.bench_planners)")
     ap.add_argument("--calls", type=int, default=500, help="timed decisions (>= 200)")
     ap.add_argument("--warmup", type=int, default=20, help="untimed decisions first")
-    ap.add_argument("--json", type=Path, default=Path("docs/bench_onnx.json"), help="write the results here")
+    ap.add_argument("--json", type=Path, default=Path("results/bench_onnx.json"), help="write the results here")
     args = ap.parse_args(argv)
     if args.calls < 200:
         ap.error(f"--calls: need >= 200 for a p95, got {args.calls}")

@@ -6,7 +6,7 @@ solve every scenario with :func:`hmars_rl.world.paths.scenario_distances` and re
 scenario count, how many lie outside the map's largest component (solved on the raw mask
 instead), the largest absolute error, how many match to the tolerance, and the seconds.
 
-    python benchmarks/bench_scen.py --json docs/bench_scen.json
+    python benchmarks/bench_scen.py --json results/bench_scen.json
 
 The maps and scenarios are by N. R. Sturtevant, "Benchmarks for Grid-Based Pathfinding",
 IEEE TCIAIG 4(2), 2012 (https://movingai.com/benchmarks).

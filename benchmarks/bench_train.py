@@ -7,7 +7,7 @@ given (``backend:collectors:sync|async``). The first iteration of each is a warm
 tables, worker start-up) and is not timed. Prints and writes JSON:
 
     .venv/bin/python benchmarks/bench_train.py --iterations 6 --flops \\
-        --layouts direct:1:sync process:2:sync process:2:async ray:2:sync ray:2:async --json docs/bench_train.json
+        --layouts direct:1:sync process:2:sync process:2:async ray:2:sync ray:2:async --json results/bench_train.json
 
 ``--flops`` bounds the throughput from below the network arithmetic: one more in-process
 iteration under ``torch.profiler`` counts the floating-point operations of the rollout and of

@@ -17,7 +17,7 @@ peak so far (VmHWM, ``trainer_peak_mib``). Reported, after minute ``--baseline-m
 - the same within the MAPPO phase after its own first minutes (imitation holds the teacher's
   data, which grows by design with each DAgger round)::
 
-    .venv/bin/python benchmarks/soak_train.py --minutes 30 --after-imitation RUN/imitation.pt --json docs/soak_train.json
+    .venv/bin/python benchmarks/soak_train.py --minutes 30 --after-imitation RUN/imitation.pt --json results/soak_train.json
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ Teacher data (tabular H-MARS, no DAgger) from two rollouts of the default task w
 seeds: one to train on, one to measure on. Cell policies of several widths are cloned on the
 first and their agreement with the teacher's moves is reported on both, per group::
 
-    .venv/bin/python experiments/cell_capacity.py --train-envs 32 --val-envs 8 --json docs/cell_capacity.json
+    .venv/bin/python experiments/cell_capacity.py --train-envs 32 --val-envs 8 --json out/cell_capacity.json
 
 A large gap between the two with no gain from width means more data, not a wider net, is what
 the cell level needs.

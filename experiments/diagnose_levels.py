@@ -10,7 +10,7 @@ On held-out procedural maps (the seeds of ``hmars eval``), three teams play the 
 If the middle row is close to the teacher, the cell level is fine and the region level is what
 loses mines, and the reverse. Prints a table and writes JSON::
 
-    .venv/bin/python experiments/diagnose_levels.py checkpoints/default.pt --maps 20 --json docs/diagnose_levels.json
+    .venv/bin/python experiments/diagnose_levels.py checkpoints/default.pt --maps 20 --json out/diagnose_levels.json
 """
 
 from __future__ import annotations

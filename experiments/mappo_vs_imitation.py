@@ -11,7 +11,7 @@ seed shared), and each variant is compared with imitation pair by pair
 named by its path, ``train.policy.option_timeout=8``), e.g.::
 
     .venv/bin/python experiments/mappo_vs_imitation.py RUN/imitation.pt --iterations 40 \\
-        --variants default: kl_held:kl_decay_iterations=1000000 --json docs/mappo_vs_imitation.json
+        --variants default: kl_held:kl_decay_iterations=1000000 --json out/mappo_vs_imitation.json
 
 The overrides apply over the imitation checkpoint's stored ``train.ppo``, not over today's
 defaults; each variant prints where the two differ (``default:`` on a clone from before a change

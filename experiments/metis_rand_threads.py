@@ -1,4 +1,4 @@
-"""Does a native thread calling libc's ``rand()`` change METIS's regions? (docs/BENCHMARKS.md,
+"""Does a native thread calling libc's ``rand()`` change METIS's regions? (CHANGELOG.md,
 "METIS hierarchy")::
 
     .venv/bin/python experiments/metis_rand_threads.py

@@ -5,7 +5,7 @@ an earlier version built is refused by later ones): each file is written by the 
 plays its team, on the same maps and episode seeds, and the teacher's episodes, played in each
 file, are checked equal first (same maps, same mines: otherwise the pairing means nothing)::
 
-    python experiments/pair_evals.py docs/eval_a.json docs/eval_b.json --json docs/pair.json
+    python experiments/pair_evals.py out/eval_a.json out/eval_b.json --json out/pair.json
 
 Prints each file's teams (defused, with the ratio to the teacher), each team's episodes against
 the teacher's (ahead, level, behind, and the share of the gap carried by the episodes at least

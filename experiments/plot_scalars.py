@@ -1,8 +1,8 @@
 """TensorBoard scalars of several runs against the iteration, one panel per tag, for a figure
-in the docs (what located the long run's late collapse, docs/BENCHMARKS.md)::
+in the docs (what located the long run's late collapse, CHANGELOG.md)::
 
     .venv/bin/python experiments/plot_scalars.py long=runs/long_deadlock anneal=runs/long_variants/anneal \\
-        --tags losses/drones/cell_kl_teacher charts/episode_defused --last 200 --smooth 10 --out docs/long_lr_schedule.png
+        --tags losses/drones/cell_kl_teacher charts/episode_defused --last 200 --smooth 10 --out out/long_lr_schedule.png
 
 A run is ``LABEL=FOLDER`` (every ``events.out.tfevents.*`` in the folder, later files overriding
 earlier ones at the same step). ``--last N`` keeps each run's last N steps, renumbered from 0

@@ -6,7 +6,7 @@ channels, and with ``region_information`` (the drones' phase-2 objective) or ``m
 (the regions the agent's group mates head for, which the teacher's claims depend on) set to 0;
 their agreement with the teacher's target regions is reported on both rollouts, per group::
 
-    .venv/bin/python experiments/region_channels.py --json docs/region_channels.json
+    .venv/bin/python experiments/region_channels.py --json out/region_channels.json
 
 A channel the teacher's choice depends on shows as a drop in agreement on the other rollout
 when it is removed.

@@ -8,7 +8,7 @@ target region and move. Agreement is reported per agent and per phase of the tea
 (1 local window, 2 another region, 3 inside the current region), with the share of labels that
 repeat the agent's label of the step before::
 
-    .venv/bin/python experiments/teacher_agreement.py checkpoints/default.pt --envs 8 --json docs/teacher_agreement.json
+    .venv/bin/python experiments/teacher_agreement.py checkpoints/default.pt --envs 8 --json out/teacher_agreement.json
 """
 
 from __future__ import annotations

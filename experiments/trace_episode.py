@@ -4,7 +4,7 @@ episode's summary, with ``stalled_defuse_steps``: the human-steps of the defuse 
 mine advanced (a dyadic defusal needs both humans at the mine: a lone defuser only waits), and
 ``split_wait_steps`` (``split_wait_longest``: the longest run of them): steps in which the two
 humans were each in defuse range of an open mine and of no common one, so neither could advance.
-What found the split-defusal deadlock of 2026-12-17 (docs/BENCHMARKS.md)::
+What found the split-defusal deadlock of 2026-12-17 (CHANGELOG.md)::
 
     python experiments/trace_episode.py checkpoints/default.pt --map-offset 0 --seed 50
 

@@ -1,6 +1,6 @@
 """Tune H-MARS (window, thresholds, travel penalties) on procedural maps only (issue 3).
 
-    python experiments/tune_hmars.py --json docs/tune_hmars.json
+    python experiments/tune_hmars.py --json results/tune_hmars.json
 
 Every setting plays the episodes of the task benchmark (:mod:`hmars_rl.evaluation.bench_task`:
 the default team and task, 200 steps, simulated followers with compliance 0.9) on the
