@@ -1,7 +1,7 @@
 # A training run of seconds that passes through every phase (teacher data, cloning, a DAgger
 # round, the critic warm-up, MAPPO with the KL to the clone and after its decay): train it with
 # the code before and after a change meant to keep the numbers, and compare with
-# benchmarks/same_weights.py.
+# experiments/same_weights.py.
 env:
   defuse:
     mask_idle: true
