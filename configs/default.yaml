@@ -1,6 +1,8 @@
 # The embedded default: what `make demo` (and later `make train`) run with no arguments.
 # Sized for a 2-core CPU. Every field is documented in hmars_rl/envs/config.py and
 # hmars_rl/experiment.py; unknown keys and wrong types are refused with the field's name.
+# The dataclasses hold the defaults: this file restates them, and differs only where it says so
+# (tests/test_config_cli.py fails on any other difference).
 env:
   map:
     source: procedural      # seeded city blocks; the street maps are for evaluation
@@ -45,7 +47,7 @@ env:
     mode: dyadic            # paper 4.3: both humans within the radius, both defusing
     radius: 1.5
     steps: 3
-    mask_idle: true         # defuse only where it advances a mine: a lone human waits by staying
+    mask_idle: true         # differs from the dataclass default on purpose: defuse only where it advances a mine
   reward:
     confirm: 1.0
     defuse: 5.0

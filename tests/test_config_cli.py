@@ -29,6 +29,29 @@ def test_default_yaml_loads_and_round_trips(tmp_path):
     assert from_dict(ExperimentConfig, yaml.safe_load(dump_yaml(cfg))) == cfg
 
 
+#: The leaves where configs/default.yaml differs from the dataclass defaults, on purpose.
+DEFAULT_YAML_OVERRIDES = {"env.defuse.mask_idle"}
+
+
+def test_default_yaml_restates_the_dataclass_defaults_but_its_named_overrides():
+    """The dataclasses hold the defaults; configs/default.yaml (what `make train` runs) spells
+    them out for reading, and a leaf that drifts from them fails here, by name."""
+    written = yaml.safe_load(DEFAULT_CONFIG.read_text())
+    defaults = to_dict(ExperimentConfig())
+    differ = []
+
+    def walk(node, default, path):
+        for k, v in node.items():
+            assert isinstance(default, dict) and k in default, f"{path}{k}: no such field"
+            if isinstance(v, dict) and isinstance(default[k], dict) and default[k]:
+                walk(v, default[k], f"{path}{k}.")
+            elif v != default[k]:
+                differ.append(f"{path}{k}: default.yaml {v!r}, dataclass {default[k]!r}")
+
+    walk(written, defaults, "")
+    assert sorted(d.split(":")[0] for d in differ) == sorted(DEFAULT_YAML_OVERRIDES), differ
+
+
 @pytest.mark.parametrize("path", ["configs/long.yaml", "benchmarks/configs/region_hidden32.yaml",
                                   "benchmarks/configs/validation.yaml", "benchmarks/configs/no_mask_idle.yaml",
                                   "benchmarks/configs/independent_draws.yaml", "benchmarks/configs/validation_window7.yaml"])
