@@ -32,9 +32,9 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from hmars_rl.envs.config import GROUPS
 from hmars_rl.evaluation.bench_task import mean_ci
 
-GROUPS = ("drones", "humans")
 SUMMARY_FIELDS = ("human_idle", "robot_idle", "concurrent_activity", "functional_delay", "functional_delay_s")
 
 

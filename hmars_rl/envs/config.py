@@ -7,6 +7,9 @@ from typing import Literal, Optional
 
 from hmars_rl.config import check, check_probability, fld
 
+#: The agent groups, in the simulator's agent order (drones first).
+GROUPS = ("drones", "humans")
+
 
 @dataclasses.dataclass
 class MapConfig:

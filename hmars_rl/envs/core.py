@@ -20,13 +20,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from hmars_rl.envs.config import EnvConfig, GroupConfig
+from hmars_rl.envs import rules
+from hmars_rl.envs.config import GROUPS, EnvConfig, GroupConfig
 from hmars_rl.errors import ConfigError
 from hmars_rl.world import World
 from hmars_rl.world import belief as bel
 from hmars_rl.world.grid import MOVES, n_moves, step_is_legal
-
-GROUPS = ("drones", "humans")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -294,9 +293,11 @@ class SearchCore:
         """(B, A) flat cell of every agent."""
         return self.pos[..., 0] * self.W + self.pos[..., 1]
 
-    def _lookup(self, table: torch.Tensor, flat: torch.Tensor) -> torch.Tensor:
+    def lookup(self, table: torch.Tensor, flat: torch.Tensor) -> torch.Tensor:
         """table[b, flat[b, ...]] for a (B, HW + 1) table and a (B, ...) index."""
         return torch.gather(table, 1, flat.reshape(self.B, -1)).reshape(flat.shape)
+
+    _lookup = lookup  # the old private name, still read by hmars_rl/policies/team.py
 
     def _move_table_rows(self) -> torch.Tensor:
         """(B, A) row of every agent in the flattened (world, walk/fly, cell) move table."""
@@ -378,23 +379,18 @@ class SearchCore:
         """(B, A, n_actions) bool: legal moves (first sub-step), stay, and defuse where possible."""
         if self._mask is None:
             moves = _rows(self.world_moves.view(-1, self.n_moves), self._move_table_rows())
-            defusable = self._defusable()
-            if self.config.defuse.mask_idle:  # only mines with a full team in range can advance
-                defusable = defusable & (defusable.sum(1, keepdim=True) >= self.config.defuse.team_size)
+            # Under mask_idle only mines with a full team in range can advance.
+            defusable = self._defusable(respect_idle_mask=self.config.defuse.mask_idle)
             self._mask = torch.cat([moves, defusable.any(-1, keepdim=True)], -1)
         return self._mask
 
-    def _mine_dist2(self) -> torch.Tensor:
-        """(B, A, M) squared distance from each agent to each mine."""
-        dr = self.pos[:, :, None, 0] - (self.mine_cell // self.W)[:, None, :]
-        dc = self.pos[:, :, None, 1] - (self.mine_cell % self.W)[:, None, :]
-        return dr * dr + dc * dc
-
-    def _defusable(self) -> torch.Tensor:
-        """(B, A, M) whether agent a could work on mine m now (ability, mine state, range)."""
-        r = self.config.defuse.radius
-        open_mine = self.mine_confirmed & ~self.mine_defused
-        return self.can_defuse[None, :, None] & open_mine[:, None, :] & (self._mine_dist2() <= r * r + 1e-9)
+    def _defusable(self, respect_idle_mask: bool = False) -> torch.Tensor:
+        """(B, A, M) whether agent a could work on mine m now (ability, mine state, range;
+        :func:`hmars_rl.envs.rules.defusable`)."""
+        d = self.config.defuse
+        return rules.defusable(self.pos[..., 0], self.pos[..., 1], self.mine_cell // self.W, self.mine_cell % self.W,
+                               self.mine_confirmed & ~self.mine_defused, self.can_defuse, d.radius,
+                               team_size=d.team_size, respect_idle_mask=respect_idle_mask)
 
     def step(self, actions: torch.Tensor) -> StepResult:
         """Advance every environment by one step; ``actions`` is (B, A) long.
@@ -439,7 +435,7 @@ class SearchCore:
         """(B, R) True on one copy of every distinct cell of ``flat`` (for per-cell sums)."""
         order = self._arange_like(flat)
         self._scratch.scatter_(1, flat, order)
-        return self._lookup(self._scratch, flat) == order
+        return self.lookup(self._scratch, flat) == order
 
     def _arange_like(self, flat: torch.Tensor) -> torch.Tensor:
         n = flat.shape[1]
@@ -456,13 +452,13 @@ class SearchCore:
         whose values are never read back.
         """
         rd = self.sensing
-        p = self._lookup(self.belief, flat)
-        mine = self._lookup(self.target, flat)
+        p = self.lookup(self.belief, flat)
+        mine = self.lookup(self.target, flat)
         u = torch.rand(flat.shape, generator=self.torch_rng, device=self.device)
         llr = torch.where(u < torch.where(mine, rd.pd, rd.pfa), rd.llr_pos, rd.llr_neg)
         # include_self=False: each touched cell receives exactly this step's summed evidence.
         self._evidence.scatter_reduce_(1, flat, llr, "sum", include_self=False)
-        p_new = bel.update_odds(p, self._lookup(self._evidence, flat))
+        p_new = bel.update_odds(p, self.lookup(self._evidence, flat))
         self.belief.scatter_(1, flat, p_new)
         self.searched.scatter_(1, flat, seen)
         self.searched[:, self.HW] = False
@@ -475,8 +471,8 @@ class SearchCore:
         Returns the (B,) entropy removed (a certain cell has none left) and the (B,) count of
         newly confirmed mines.
         """
-        p = self._lookup(self.belief, flat)
-        truth = self._lookup(self.target, flat)
+        p = self.lookup(self.belief, flat)
+        truth = self.lookup(self.target, flat)
         self.belief.scatter_(1, flat, truth.float())
         self.belief[:, self.HW] = 0
         drop = (bel.binary_entropy(p) * (self._first_copies(flat) & seen)).sum(1)
@@ -487,7 +483,7 @@ class SearchCore:
 
     def _defuse(self, actions: torch.Tensor) -> torch.Tensor:
         working = self._defusable() & (actions == self.defuse_action)[:, :, None]
-        enough = working.sum(1) >= self.config.defuse.team_size
+        enough = rules.mine_advances(working, self.config.defuse.team_size)
         open_mine = self.mine_confirmed & ~self.mine_defused
         self.mine_progress.copy_(torch.where(open_mine & enough, self.mine_progress + 1, torch.zeros_like(self.mine_progress)))
         done = open_mine & (self.mine_progress >= self.config.defuse.steps)
@@ -548,7 +544,10 @@ class SearchCore:
         the rows of environments ``envs`` only, when given."""
         d = self.config.drones
         belief = self._env_rows(self.belief, envs)
-        bits = bel.expected_entropy_reduction(belief, d.pd, d.pfa).clamp_min(0.0) / math.log(2.0)
+        # Bits, not the nats of rules.cell_information: this is an input channel of the trained
+        # region policy (the shipped checkpoint learned on bits), so its scale stays. Converted
+        # per cell, before the region sums, so that the numbers stay those it was trained on.
+        bits = rules.cell_information(belief, d.pd, d.pfa) / math.log(2.0)
         return self._region_sums(bits, envs)
 
     def mates_goals(self) -> torch.Tensor:
@@ -695,13 +694,13 @@ class SearchCore:
         occupancy = torch.zeros(B, self.HW + 1, device=self.device)
         occupancy.scatter_add_(1, self.flat(self.pos), torch.ones(B, A, device=self.device))
         own = (cells[..., 0] == self.pos[:, :, None, 0]) & (cells[..., 1] == self.pos[:, :, None, 1])
-        region = self._lookup(self.region, flat)
+        region = self.lookup(self.region, flat)
         goal = (region == self.goal_region[:, :, None]) & (self.goal_region[:, :, None] >= 0)
         chans = [
-            self._lookup(self.belief, flat),
-            (~self._lookup(self.free, flat)).float(),
-            self._lookup(self.searched, flat).float(),
-            self._lookup(occupancy, flat) - own.float(),
+            self.lookup(self.belief, flat),
+            (~self.lookup(self.free, flat)).float(),
+            self.lookup(self.searched, flat).float(),
+            self.lookup(occupancy, flat) - own.float(),
             goal.float(),
             self._goal_progress(flat),
             self._mate_progress(cells),

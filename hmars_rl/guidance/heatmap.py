@@ -31,7 +31,7 @@ from typing import Optional
 import numpy as np
 
 from hmars_rl.world import World
-from hmars_rl.world.belief import footprint_offsets
+from hmars_rl.world.belief import footprint_cells
 
 #: Phases treated as cell-level (types 3 / 4 show the local PMF).
 CELL_PHASES = (1, 3)
@@ -94,10 +94,7 @@ def level_index(world: World, level: int) -> int:
 def disc_cells(world: World, centre: tuple[int, int], radius: float) -> np.ndarray:
     """Free indices (increasing) of the free cells within Euclidean ``radius`` of ``centre``."""
     grid = world.grid
-    offs = footprint_offsets(float(radius))
-    r, c = offs[:, 0] + int(centre[0]), offs[:, 1] + int(centre[1])
-    inside = (r >= 0) & (r < grid.height) & (c >= 0) & (c < grid.width)
-    idx = grid.cell_index[r[inside], c[inside]]
+    idx = grid.cell_index[footprint_cells(centre, float(radius), grid.shape)]
     return np.sort(idx[idx >= 0]).astype(np.int64)
 
 

@@ -16,9 +16,9 @@ import numpy as np
 
 from hmars_rl.guidance.config import HEATMAP_TYPES, MODALITIES
 from hmars_rl.guidance.heatmap import Heatmap
-from hmars_rl.guidance.rationale import path_length_cells
 from hmars_rl.guidance.stability import REASONS
 from hmars_rl.world import World
+from hmars_rl.world.paths import path_cost
 
 SCHEMA_VERSION = "1.0"
 SCHEMA_ID = "urn:hmars-rl:guidance-message:1"
@@ -41,7 +41,7 @@ def heading_deg(a, b) -> float:
 def path_entry(world: World, path: np.ndarray, *, target_cell, target_region, action: int, arrow_cells: int) -> dict:
     """The prescriptive part: the path in cells and metres and the arrow along its start."""
     path = np.asarray(path, dtype=np.int64).reshape(-1, 2)
-    length = path_length_cells(path)
+    length = path_cost(path)
     tip = path[min(arrow_cells, len(path) - 1)]
     return {
         "cells": path.tolist(),

@@ -28,6 +28,7 @@ from hmars_rl.guidance.heatmap import target_cells
 from hmars_rl.guidance.stability import Recommendation, StabilityEvent, matches
 from hmars_rl.planning.base import Alternative, Decision
 from hmars_rl.world import World
+from hmars_rl.world.paths import path_cost
 
 
 def value_unit(phase) -> str:
@@ -37,14 +38,6 @@ def value_unit(phase) -> str:
     if phase in (1, 3):
         return "discounted expected targets (cell MDP value)"
     return "planner's own units"
-
-
-def path_length_cells(path: np.ndarray) -> float:
-    """Sum of the step lengths (1 straight, sqrt 2 diagonal, 0 for a stay) along ``path``."""
-    if len(path) < 2:
-        return 0.0
-    d = np.abs(np.diff(np.asarray(path, dtype=np.int64), axis=0))
-    return float(np.where(d.sum(1) == 2, math.sqrt(2.0), d.sum(1).astype(np.float64)).sum())
 
 
 def _mass(world: World, p_free: np.ndarray, cell, region, confirm_radius: float) -> float:
@@ -123,7 +116,7 @@ def build_rationale(world: World, p_free: np.ndarray, rec: Recommendation, decis
     """
     n_levels = len(world.hierarchy.levels)
     mass = _mass(world, p_free, rec.target_cell, rec.region_key if rec.family == "region" else None, confirm_radius)
-    dist = path_length_cells(rec.path)
+    dist = path_cost(rec.path)
     alts: list[Alternative] = []
     if event.held:
         alts.append(Alternative(value=float(decision.value), target_cell=decision.target_cell,

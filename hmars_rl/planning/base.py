@@ -16,6 +16,7 @@ from typing import Any, Callable, Literal, Optional, Union
 import numpy as np
 
 from hmars_rl.envs.config import EnvConfig
+from hmars_rl.envs.rules import defusable, group_config
 from hmars_rl.envs.view import PlannerView
 from hmars_rl.errors import ConfigError
 
@@ -69,13 +70,13 @@ class Planner(abc.ABC):
 
     :param env_config: the simulator's config (sensors, defusing, connectivity): what the
         planner plans for.
+    :param params: not kept here: each planner validates and keeps its own parameters.
     """
 
     name: str = "planner"
 
     def __init__(self, env_config: EnvConfig, **params: Any):
         self.env_config = env_config
-        self.params = params
 
     @abc.abstractmethod
     def plan(self, view: PlannerView) -> dict[str, Decision]:
@@ -136,18 +137,18 @@ def defuse_action(env_config: EnvConfig) -> int:
 def can_defuse_now(view: PlannerView, agent: int, env_config: EnvConfig) -> Optional[tuple[int, int]]:
     """The open confirmed mine agent ``agent`` can work on from where it stands, if any.
 
-    The same rule as the simulator's action mask: the agent's group can defuse and a confirmed,
-    undefused mine lies within ``defuse.radius``.
+    The simulator's rule (:func:`hmars_rl.envs.rules.defusable`): the agent's group can defuse
+    and a confirmed, undefused mine lies within ``defuse.radius``; the first such mine. Without
+    the team rule of ``defuse.mask_idle`` (``respect_idle_mask=False``): a planner chooses to
+    defuse there even while the rest of the team is on its way (the simulator then masks it).
     """
-    group = env_config.drones if view.agent_groups[agent] == "drones" else env_config.humans
-    if not group.can_defuse:
-        return None
-    r = env_config.defuse.radius
+    group = group_config(env_config, view.agent_groups[agent])
+    mines = view.confirmed_open_mines
     pos = view.positions[agent]
-    for cell in view.confirmed_open_mines:
-        if ((cell - pos) ** 2).sum() <= r * r + 1e-9:
-            return int(cell[0]), int(cell[1])
-    return None
+    ok = defusable(pos[None, 0], pos[None, 1], mines[:, 0], mines[:, 1], np.ones(len(mines), dtype=bool),
+                   np.array([group.can_defuse]), env_config.defuse.radius, respect_idle_mask=False)[0]
+    hit = np.flatnonzero(ok)
+    return (int(mines[hit[0], 0]), int(mines[hit[0], 1])) if hit.size else None
 
 
 def per_world_cache(build: Callable[[Any], Any]) -> Callable[[Any], Any]:

@@ -36,11 +36,13 @@ from typing import Any, Optional, Sequence, TypeVar
 import numpy as np
 
 from hmars_rl.config import check, fld, from_dict
+from hmars_rl.envs import rules
 from hmars_rl.envs.config import EnvConfig, GroupConfig
+from hmars_rl.envs.rules import group_config
 from hmars_rl.envs.view import PlannerView
 from hmars_rl.errors import ConfigError
 from hmars_rl.planning.base import Alternative, Decision, Planner, can_defuse_now, defuse_action, path_action, register
-from hmars_rl.planning.rewards import footprint_values, group_reward
+from hmars_rl.planning.rewards import footprint_values, group_reward, reward_radius
 from hmars_rl.world import belief as bel
 from hmars_rl.world.grid import MOVES, GridMap, move_cost, n_moves, step_is_legal
 from hmars_rl.world.paths import distance_grid
@@ -56,16 +58,6 @@ def parse_params(cls: type[T], name: str, params: dict[str, Any]) -> T:
     """A planner's parameters as the config dataclass ``cls``; unknown keys and bad values raise
     ConfigError naming ``planner.<name>.<field>``."""
     return from_dict(cls, dict(params), f"planner.{name}")
-
-
-def group_config(cfg: EnvConfig, group: str) -> GroupConfig:
-    return cfg.drones if group == "drones" else cfg.humans
-
-
-def reward_radius(group: str, gcfg: GroupConfig) -> float:
-    """The footprint radius behind ``group``'s planning reward (rewards.py): the sensor radius
-    for drones, the confirm radius for humans."""
-    return gcfg.sensor_radius if group == "drones" else gcfg.confirm_radius
 
 
 @functools.lru_cache(maxsize=32)
@@ -276,31 +268,26 @@ def defuse_decisions(ctx: PlanContext, assist: bool) -> dict[int, Decision]:
     """Decisions for the agents the defuse rule takes over (see the module docstring)."""
     view, cfg = ctx.view, ctx.cfg
     out: dict[int, Decision] = {}
-    defusers = [a for a in range(ctx.A) if ctx.gcfg(a).can_defuse]
+    defusers = rules.defusers(view.agent_groups, cfg)
     mines = view.confirmed_open_mines
     if not defusers or len(mines) == 0:
         return out
     k = cfg.defuse.team_size
-    r2 = cfg.defuse.radius ** 2 + 1e-9
 
     def in_range(a: int, m: np.ndarray) -> bool:
-        return float(((view.positions[a] - m) ** 2).sum()) <= r2
+        return in_defuse_range(view, a, m, cfg)
 
     def defuse(a: int, m: Cell, values: dict[str, float]) -> Decision:
         pos = ctx.pos(a)
         return ctx.decision(a, defuse_action(cfg), m, np.array([pos]), 1.0, {"defusing": 1.0, **values})
 
     if assist and k > 1 and len(defusers) >= k:
-        best: Optional[tuple[float, int, list[int]]] = None
-        for i, m in enumerate(mines):
-            d = sorted((0.0 if in_range(a, m) else float(ctx.dist(a)[m[0], m[1]]), a) for a in defusers)[:k]
-            cost = sum(x for x, _ in d)
-            if np.isfinite(cost) and (best is None or cost < best[0]):
-                best = (cost, i, [a for _, a in d])
+        dist = np.array([[0.0 if in_range(a, m) else float(ctx.dist(a)[m[0], m[1]]) for m in mines] for a in defusers])
+        best = rules.team_mine(dist, k, score="sum_nearest")
         if best is not None:
-            m = (int(mines[best[1]][0]), int(mines[best[1]][1]))
-            for a in best[2]:
-                if in_range(a, mines[best[1]]):
+            m = (int(mines[best[0]][0]), int(mines[best[0]][1]))
+            for a in (defusers[i] for i in best[1]):
+                if in_range(a, mines[best[0]]):
                     out[a] = defuse(a, m, {"assist": 1.0})
                 else:
                     out[a] = ctx.move_to(a, m, 1.0, {"assist": 1.0, "distance": float(ctx.dist(a)[m])})
@@ -312,12 +299,10 @@ def defuse_decisions(ctx: PlanContext, assist: bool) -> dict[int, Decision]:
     return out
 
 
-def footprint_cells(cell: Cell, radius: float, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Rows and columns of the footprint of ``radius`` around ``cell``, on the map."""
-    offs = bel.footprint_offsets(radius)
-    r, c = offs[:, 0] + cell[0], offs[:, 1] + cell[1]
-    ok = (r >= 0) & (r < shape[0]) & (c >= 0) & (c < shape[1])
-    return r[ok], c[ok]
+def in_defuse_range(view: PlannerView, a: int, mine, cfg: EnvConfig) -> bool:
+    """Whether agent ``a`` stands within ``defuse.radius`` of ``mine`` (:func:`hmars_rl.envs.rules.in_defuse_range`)."""
+    p = view.positions[a]
+    return bool(rules.in_defuse_range(int(p[0]) - int(mine[0]), int(p[1]) - int(mine[1]), cfg.defuse.radius))
 
 
 def move_cells(cell: Cell, move: int, land: Cell) -> np.ndarray:
@@ -327,7 +312,7 @@ def move_cells(cell: Cell, move: int, land: Cell) -> np.ndarray:
     return np.asarray(cell, dtype=np.int64)[None, :] + steps
 
 
-def _finish(view: PlannerView, out: dict[int, Decision]) -> dict[str, Decision]:
+def finish(view: PlannerView, out: dict[int, Decision]) -> dict[str, Decision]:
     return {view.agent_names[a]: out[a] for a in range(len(view.agent_names))}
 
 
@@ -357,7 +342,7 @@ class GreedyPlanner(Planner):
     """
 
     def __init__(self, env_config: EnvConfig, **params: Any):
-        super().__init__(env_config, **params)
+        super().__init__(env_config)
         self.p = parse_params(GreedyParams, "greedy", params)
 
     def plan(self, view: PlannerView) -> dict[str, Decision]:
@@ -394,12 +379,12 @@ class GreedyPlanner(Planner):
                                  alts)
             if self.p.claim:
                 self._claim(ctx, g, target, beliefs[g], rewards[g])
-        return _finish(view, out)
+        return finish(view, out)
 
     def _claim(self, ctx: PlanContext, group: str, target: Cell, belief: np.ndarray, rewards: np.ndarray) -> None:
         """Zero the belief of ``target``'s footprint and recompute the rewards it changes."""
         radius = reward_radius(group, group_config(ctx.cfg, group))
-        rr, cc = footprint_cells(target, radius, belief.shape)
+        rr, cc = bel.footprint_cells(target, radius, belief.shape)
         belief[rr, cc] = 0.0
         reach = 2 * int(math.floor(radius))
         cells = ctx.grid.cells
@@ -445,7 +430,7 @@ class LawnmowerPlanner(Planner):
     """
 
     def __init__(self, env_config: EnvConfig, **params: Any):
-        super().__init__(env_config, **params)
+        super().__init__(env_config)
         self.p = parse_params(LawnmowerParams, "lawnmower", params)
         self._sweeps: dict[tuple[GridMap, str, int], list[np.ndarray]] = {}
         self.reset()
@@ -536,14 +521,14 @@ class LawnmowerPlanner(Planner):
                 values["pass"] = float(self.passes[g])
                 values["distance"] = float(dist[target])
                 out[a] = ctx.move_to(a, target, -values["distance"], values)
-        return _finish(view, out)
+        return finish(view, out)
 
     def _mark(self, ctx: PlanContext, group: str, members: list[int]) -> None:
         """Add the reward footprints around ``members`` to ``group``'s coverage record."""
         cov = self._covered[group]
         radius = reward_radius(group, group_config(self.env_config, group))
         for a in members:
-            rr, cc = footprint_cells(ctx.pos(a), radius, cov.shape)
+            rr, cc = bel.footprint_cells(ctx.pos(a), radius, cov.shape)
             cov[rr, cc] = True
 
     def _next_target(self, a: int, cov: np.ndarray, dist: np.ndarray, cells: np.ndarray
@@ -591,7 +576,7 @@ class RandomPlanner(Planner):
     """
 
     def __init__(self, env_config: EnvConfig, **params: Any):
-        super().__init__(env_config, **params)
+        super().__init__(env_config)
         self.p = parse_params(RandomParams, "random", params)
         self.seed(self.p.seed)
 
@@ -611,4 +596,4 @@ class RandomPlanner(Planner):
             m, land = options[int(self.rng.integers(len(options)))]
             path = move_cells(pos, m, land)
             out[a] = ctx.decision(a, m, land, path, 0.0, {"n_options": float(len(options))})
-        return _finish(view, out)
+        return finish(view, out)

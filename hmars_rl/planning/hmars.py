@@ -95,14 +95,14 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import breadth_first_order, dijkstra
 
+from hmars_rl.envs import rules
 from hmars_rl.envs.config import EnvConfig, GroupConfig
+from hmars_rl.envs.rules import GROUPS, group_config
 from hmars_rl.envs.view import PlannerView
 from hmars_rl.errors import ConfigError
 from hmars_rl.planning.base import Alternative, Decision, Planner, per_world_cache, register
 from hmars_rl.planning.mars import (
-    Claims,
     WorldTables,
-    _number,
     cell_density,
     check_common_params,
     choose_action,
@@ -110,20 +110,17 @@ from hmars_rl.planning.mars import (
     defuse_target,
     distinct_alternatives,
     entry_cell,
-    group_config,
+    is_number,
     join_path,
     later_in_group,
-    path_cost,
     prepare_claims,
-    reward_radius,
     stay_decision,
     world_tables,
 )
-from hmars_rl.planning.rewards import group_reward
+from hmars_rl.planning.rewards import group_reward, reward_radius
 from hmars_rl.planning.valueiter import bfs_steps, greedy_path, sub_table, value_iteration
 from hmars_rl.world import World
-
-GROUPS = ("drones", "humans")
+from hmars_rl.world.paths import path_cost
 
 #: Defaults of the per-group parameters (reward units: nats for drones, targets for humans),
 #: tuned on procedural maps (benchmarks/tune_hmars.py, docs/TUNING.md).
@@ -138,7 +135,7 @@ def _per_group(name: str, value: Optional[PerGroup], default: Mapping[str, float
     """A per-group parameter: one number for both groups, or a mapping drones/humans -> number."""
     if value is None:
         return dict(default)
-    if _number(value):
+    if is_number(value):
         out = {g: float(value) for g in GROUPS}
     elif isinstance(value, Mapping):
         unknown = set(value) - set(GROUPS)
@@ -146,7 +143,7 @@ def _per_group(name: str, value: Optional[PerGroup], default: Mapping[str, float
             raise ConfigError(f"planner.{name}: unknown group(s) {sorted(unknown)} (known: drones, humans)")
         out = dict(default)
         for g, v in value.items():
-            if not _number(v):
+            if not is_number(v):
                 raise ConfigError(f"planner.{name}.{g}: must be a number, got {v!r}")
             out[g] = float(v)
     else:
@@ -237,9 +234,9 @@ def mine_helpers(view: PlannerView, env_config: EnvConfig, team: Optional[tuple[
     as :func:`~hmars_rl.planning.mars.team_mine` measures), none without a team mine."""
     if team is None:
         return frozenset()
-    who = [a for a, g in enumerate(view.agent_groups) if group_config(env_config, g).can_defuse]
+    who = rules.defusers(view.agent_groups, env_config)
     d2 = ((view.positions[who] - np.asarray(team)) ** 2).sum(1)
-    return frozenset(who[i] for i in np.argsort(d2, kind="stable")[: env_config.defuse.team_size])
+    return frozenset(who[i] for i in rules.nearest_defusers(d2, env_config.defuse.team_size))
 
 
 def landing_lattice(pos: np.ndarray, cfg: GroupConfig) -> Optional[tuple[np.ndarray, int]]:
@@ -248,11 +245,6 @@ def landing_lattice(pos: np.ndarray, cfg: GroupConfig) -> Optional[tuple[np.ndar
     if cfg.fly_over_obstacles and cfg.speed > 1:
         return np.asarray(pos, dtype=np.int64), int(cfg.speed)
     return None
-
-
-def _density(group: str, p: np.ndarray, cfg: GroupConfig) -> np.ndarray:
-    # Clamped: near the belief's log-odds limit the entropy formula can dip a hair below 0.
-    return np.maximum(cell_density(group, p, cfg), 0.0)
 
 
 class RegionSums:
@@ -278,7 +270,7 @@ class RegionSums:
         self.saved = np.array(belief, dtype=belief.dtype, copy=True)
         p = belief.reshape(-1)[self.flat]
         for g in self.groups:
-            self.dens[g] = _density(g, p, self.cfg[g])
+            self.dens[g] = cell_density(g, p, self.cfg[g])
             self.sums[g] = [np.bincount(reg, weights=self.dens[g], minlength=k) for reg, k in zip(self.regions, self.n_regions)]
 
     def update(self, belief: np.ndarray) -> None:
@@ -298,7 +290,7 @@ class RegionSums:
         keep = idx >= 0
         idx, fresh = idx[keep], fresh[keep]
         for g in self.groups:
-            new = _density(g, fresh, self.cfg[g])
+            new = cell_density(g, fresh, self.cfg[g])
             delta = new - self.dens[g][idx]
             self.dens[g][idx] = new
             for sums, reg in zip(self.sums[g], self.regions):
@@ -348,7 +340,7 @@ class HMARS(Planner):
             window_radius = env_config.observation.window_radius
         if isinstance(window_radius, bool) or not isinstance(window_radius, (int, np.integer)) or window_radius < 0:
             raise ConfigError(f"planner.window_radius: must be an integer >= 0, got {window_radius!r}")
-        if not (_number(exhausted_fraction) and 0.0 <= exhausted_fraction < 1.0):
+        if not (is_number(exhausted_fraction) and 0.0 <= exhausted_fraction < 1.0):
             raise ConfigError(f"planner.exhausted_fraction: must lie in [0, 1), got {exhausted_fraction!r}")
         for flag, v in (("commit", commit), ("team_regions", team_regions)):
             if not isinstance(v, (bool, np.bool_)):
@@ -360,10 +352,7 @@ class HMARS(Planner):
         self.commit, self.team_regions = bool(commit), bool(team_regions)
         self.gamma, self.tol, self.max_iter = float(gamma), float(tol), int(max_iter)
         self.claim_discount, self.n_alternatives = float(claim_discount), int(n_alternatives)
-        super().__init__(env_config, window_radius=self.window_radius, local_threshold=self.local_threshold,
-                         travel_penalty=self.travel_penalty, exhausted_fraction=self.exhausted_fraction,
-                         commit=self.commit, team_regions=self.team_regions, gamma=self.gamma, tol=self.tol,
-                         max_iter=self.max_iter, claim_discount=self.claim_discount, n_alternatives=self.n_alternatives)
+        super().__init__(env_config)
         self._sums: "weakref.WeakKeyDictionary[World, RegionSums]" = weakref.WeakKeyDictionary()
         self._options: dict[str, tuple[int, int]] = {}  # agent -> (level, region) it travels to
         self._clock: tuple[Any, int] = (None, -1)  # (world, t) of the last call
@@ -388,6 +377,14 @@ class HMARS(Planner):
                 ctx.claim(decision)
         return out
 
+    def take_held(self, agent: str) -> Optional[tuple[int, int]]:
+        """Forget and return the ``(level, region)`` destination agent ``agent`` holds (``commit``), if any."""
+        return self._options.pop(agent, None)
+
+    def hold(self, agent: str, option: tuple[int, int]) -> None:
+        """Hold ``(level, region)`` as agent ``agent``'s destination until it is reached (``commit``)."""
+        self._options[agent] = option
+
     def _restart_if_new_episode(self, view: PlannerView) -> None:
         """Forget the held destinations when a new episode starts (``t`` is 0 or went back, or
         the world changed): one instance serves one environment, as the teacher uses it."""
@@ -395,6 +392,43 @@ class HMARS(Planner):
         if t == 0 or view.world is not self._clock[0] or t < self._clock[1]:
             self._options.clear()
         self._clock = (view.world, t)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Agent:
+    """The agent a :class:`_Call` plans through the phases: who, where, and what it plans on.
+
+    :ivar start: the free index it plans from; ``prefix`` the (K, 2) cells before it
+        (:func:`~hmars_rl.planning.mars.entry_cell`).
+    :ivar belief: the (H, W) belief it plans on; ``sums`` the per-level region sums of it.
+    """
+
+    a: int
+    name: str
+    group: str
+    gcfg: GroupConfig
+    pos: np.ndarray
+    start: int
+    prefix: np.ndarray
+    belief: np.ndarray
+    sums: list[np.ndarray]
+
+
+@dataclasses.dataclass(frozen=True)
+class _CellMDP:
+    """MARS's cell MDP solved on the sub-graph of free cells ``ids`` (local indices into ``ids``).
+
+    :ivar local: its neighbour table; ``r``, ``v`` the rewards and values; ``sweeps`` the
+        value-iteration sweeps; ``states`` the greedy path from ``start_local``.
+    """
+
+    ids: np.ndarray
+    start_local: int
+    local: np.ndarray
+    r: np.ndarray
+    v: np.ndarray
+    sweeps: int
+    states: np.ndarray
 
 
 class _Call:
@@ -421,7 +455,7 @@ class _Call:
         gcfg = group_config(self.cfg, group)
         idx = self.cell_index[flat]
         keep = idx >= 0
-        delta = _density(group, new[keep], gcfg) - _density(group, old[keep], gcfg)
+        delta = cell_density(group, new[keep], gcfg) - cell_density(group, old[keep], gcfg)
         for sums, reg in zip(self.sums[group], self.regions):
             np.add.at(sums, reg[idx[keep]], delta)
 
@@ -443,7 +477,7 @@ class _Call:
                 idx = idx[idx >= 0]
                 inside = idx[self.regions[l][idx] == k]
                 p = self.claims.belief(g).reshape(-1)[self.tables.flat[inside]]
-                keep = float(_density(g, p, gcfg).sum())
+                keep = float(cell_density(g, p, gcfg).sum())
             sums[k] = keep + self.p.claim_discount * max(sums[k] - keep, 0.0)
             return
         flat = self.claims.footprint_flat(d.target_cell, reward_radius(g, gcfg))
@@ -468,13 +502,14 @@ class _Call:
         """The three phases for agent ``a``, on the belief and region sums it plans on."""
         start, prefix = entry_cell(self.view.world, pos, gcfg.fly_over_obstacles)
         belief, sums = self._reward_source(a, group)
-        decision, best_local = self._phase1(a, name, group, gcfg, pos, start, prefix, belief)
+        ag = _Agent(a, name, group, gcfg, pos, start, prefix, belief, sums)
+        decision, best_local = self._phase1(ag)
         if decision is not None:
             return decision
         if not sums[0].sum() > 0:
             return stay_decision(name, group, pos, 3, int(self.regions[-1][start]), no_reward=1.0,
                                  best_local_reward=best_local)
-        return self._phase2(a, name, group, gcfg, pos, start, prefix, belief, sums, best_local)
+        return self._phase2(ag, best_local)
 
     def _reward_source(self, a: int, group: str) -> tuple[np.ndarray, list[np.ndarray]]:
         """The belief and per-level region sums agent ``a`` plans on.
@@ -488,27 +523,27 @@ class _Call:
         belief = np.zeros_like(self.view.belief)
         belief[self.team] = 1.0
         idx = int(self.grid.cell_index[self.team])
-        one = float(_density(group, np.ones(1), group_config(self.cfg, group))[0])
+        one = float(cell_density(group, np.ones(1), group_config(self.cfg, group))[0])
         sums = [np.zeros(n) for n in (lv.n_regions for lv in self.levels)]
         for s, reg in zip(sums, self.regions):
             s[reg[idx]] = one
         return belief, sums
 
-    def _solve(self, ids: np.ndarray, start_local: int, group: str, gcfg: GroupConfig, belief: np.ndarray,
-               r: Optional[np.ndarray] = None):
+    def _solve(self, ids: np.ndarray, start_local: int, ag: "_Agent", r: Optional[np.ndarray] = None) -> "_CellMDP":
         """MARS's cell MDP on the sub-graph of cells ``ids``: rewards, values, greedy path (local ids)."""
         cells = self.grid.cells
         local = sub_table(self.tables.table, ids, self.tables.scratch)
         if r is None:
-            r = group_reward(group, belief, cells[ids, 0], cells[ids, 1], gcfg)
+            r = group_reward(ag.group, ag.belief, cells[ids, 0], cells[ids, 1], ag.gcfg)
         v, sweeps = value_iteration(local, r, self.p.gamma, self.p.tol, self.p.max_iter)
         states = greedy_path(v, start_local, local)
-        return local, r, v, sweeps, states
+        return _CellMDP(ids, start_local, local, r, v, sweeps, states)
 
-    def _cell_decision(self, name: str, group: str, gcfg: GroupConfig, pos: np.ndarray, prefix: np.ndarray,
-                       phase: int, ids: np.ndarray, start_local: int, local: np.ndarray, r: np.ndarray,
-                       v: np.ndarray, sweeps: int, states: np.ndarray, values: dict[str, float],
+    def _cell_decision(self, ag: "_Agent", phase: int, mdp: "_CellMDP", values: dict[str, float],
                        steps: Optional[np.ndarray] = None) -> Decision:
+        name, group, gcfg, pos, prefix = ag.name, ag.group, ag.gcfg, ag.pos, ag.prefix
+        ids, start_local, local, r, v, sweeps, states = (mdp.ids, mdp.start_local, mdp.local, mdp.r, mdp.v,
+                                                         mdp.sweeps, mdp.states)
         cells = self.grid.cells
         goal = int(ids[states[-1]])
         path = join_path(prefix, cells[ids[states]])
@@ -533,7 +568,8 @@ class _Call:
                         target_region=int(self.regions[-1][goal]), path=path, value=float(v[start_local]),
                         values=values, alternatives=alts)
 
-    def _phase1(self, a, name, group, gcfg, pos, start, prefix, belief) -> tuple[Optional[Decision], float]:
+    def _phase1(self, ag: "_Agent") -> tuple[Optional[Decision], float]:
+        group, gcfg, start, belief = ag.group, ag.gcfg, ag.start, ag.belief
         rad = self.p.window_radius
         h, w = self.grid.shape
         r0, c0 = (int(x) for x in self.grid.cells[start])
@@ -550,37 +586,34 @@ class _Call:
         thr = self.p.local_threshold[group]
         if not (best >= thr and best > 0):
             return None, best
-        local, r, v, sweeps, states = self._solve(ids, s_loc, group, gcfg, belief, r)
-        return self._cell_decision(name, group, gcfg, pos, prefix, 1, ids, s_loc, local, r, v, sweeps, states,
-                                   {"best_local_reward": best, "threshold": thr, "window_radius": float(rad)},
-                                   steps=steps), best
+        mdp = self._solve(ids, s_loc, ag, r)
+        return self._cell_decision(ag, 1, mdp, {"best_local_reward": best, "threshold": thr,
+                                                "window_radius": float(rad)}, steps=steps), best
 
-    def _phase2(self, a, name, group, gcfg, pos, start, prefix, belief, sums, best_local) -> Decision:
-        info = {"best_local_reward": best_local, "threshold": self.p.local_threshold[group]}
-        here = (name, group, gcfg, pos, start, prefix, sums, info)
-        hold = self.p.commit and a not in self.helpers  # a helper's trip ends with the defusing
-        held = self.p._options.pop(name, None)
+    def _phase2(self, ag: "_Agent", best_local: float) -> Decision:
+        info = {"best_local_reward": best_local, "threshold": self.p.local_threshold[ag.group]}
+        hold = self.p.commit and ag.a not in self.helpers  # a helper's trip ends with the defusing
+        held = self.p.take_held(ag.name)
         if held is not None and hold:
             l, k = held
             parent = None if l == 0 else int(self.levels[l].parent[k])
-            decision = self._choose(l, self.ht.candidates(l, parent), *here, first=k)
+            decision = self._choose(l, self.ht.candidates(l, parent), ag, info, first=k)
             if decision is not None:
-                self.p._options[name] = held
+                self.p.hold(ag.name, held)
                 decision.values["held"] = 1.0
                 return decision
         parent: Optional[int] = None
         for l in range(len(self.levels)):
             cand = self.ht.candidates(l, parent)
-            parent = int(self.regions[l][start])
-            decision = self._choose(l, cand, *here)
+            parent = int(self.regions[l][ag.start])
+            decision = self._choose(l, cand, ag, info)
             if decision is not None:
                 if hold:
-                    self.p._options[name] = (l, int(decision.values["region"]))
+                    self.p.hold(ag.name, (l, int(decision.values["region"])))
                 return decision
-        return self._phase3(name, group, gcfg, pos, start, prefix, belief, sums, info)
+        return self._phase3(ag, info)
 
-    def _choose(self, l: int, cand: np.ndarray, name: str, group: str, gcfg: GroupConfig, pos: np.ndarray,
-                start: int, prefix: np.ndarray, sums: list[np.ndarray], info: dict[str, float],
+    def _choose(self, l: int, cand: np.ndarray, ag: "_Agent", info: dict[str, float],
                 first: Optional[int] = None) -> Optional[Decision]:
         """The phase-2 choice among level-``l`` regions ``cand``: a decision to travel to the best
         live one, or ``None`` when staying in the current region is best (or nothing is reachable).
@@ -588,6 +621,7 @@ class _Call:
         ``first``: a region held from an earlier call, tried before the others while it is live
         and the agent is not in it yet (``None`` once it is exhausted or reached).
         """
+        name, group, gcfg, pos, start, prefix, sums = ag.name, ag.group, ag.gcfg, ag.pos, ag.start, ag.prefix, ag.sums
         cur = int(self.regions[l][start])
         if cand.size <= 1:
             return None
@@ -637,16 +671,16 @@ class _Call:
         med = float(np.median(s))
         return s > (self.p.exhausted_fraction * med if med > 0 else 0.0)
 
-    def _phase3(self, name, group, gcfg, pos, start, prefix, belief, sums, info) -> Decision:
-        cur = int(self.regions[-1][start])
+    def _phase3(self, ag: "_Agent", info: dict[str, float]) -> Decision:
+        cur = int(self.regions[-1][ag.start])
         ids = self.ht.region_cells(len(self.levels) - 1, cur)
-        s_loc = int(np.flatnonzero(ids == start)[0])
-        local, r, v, sweeps, states = self._solve(ids, s_loc, group, gcfg, belief)
-        if not r.max() > 0:
-            return stay_decision(name, group, pos, 3, cur, no_reward=1.0, **info)
+        s_loc = int(np.flatnonzero(ids == ag.start)[0])
+        mdp = self._solve(ids, s_loc, ag)
+        if not mdp.r.max() > 0:
+            return stay_decision(ag.name, ag.group, ag.pos, 3, cur, no_reward=1.0, **info)
         values = dict(info)
-        values["region_value"] = float(sums[-1][cur])
-        return self._cell_decision(name, group, gcfg, pos, prefix, 3, ids, s_loc, local, r, v, sweeps, states, values)
+        values["region_value"] = float(ag.sums[-1][cur])
+        return self._cell_decision(ag, 3, mdp, values)
 
     # ------------------------------------------------------------------ paths between regions
 

@@ -69,7 +69,7 @@ from hmars_rl.planning.baselines import (
     Cell,
     Mover,
     PlanContext,
-    _finish,
+    finish,
     defuse_decisions,
     group_config,
     move_cells,
@@ -455,7 +455,7 @@ class LHMOAStar(Planner):
     """
 
     def __init__(self, env_config: EnvConfig, **params: Any):
-        super().__init__(env_config, **params)
+        super().__init__(env_config)
         self.p = parse_params(LHMOAParams, "lhmoa", params)
         self.last_results: dict[str, LHMOAResult] = {}
 
@@ -467,7 +467,7 @@ class LHMOAStar(Planner):
         for a in range(ctx.A):
             if a not in out:
                 out[a] = self._plan_agent(ctx, a, claimed.setdefault(view.agent_groups[a], set()))
-        return _finish(view, out)
+        return finish(view, out)
 
     def search(self, ctx: PlanContext, a: int, claimed: set[Cell] = frozenset()) -> LHMOAResult:
         """Agent ``a``'s Pareto front, with ``claimed`` cells worth nothing."""

@@ -60,23 +60,22 @@ The helpers below (claims, entry cells, alternatives) are shared with
 
 from __future__ import annotations
 
-import math
 from typing import Any, Optional
 
 import numpy as np
 
+from hmars_rl.envs import rules
 from hmars_rl.envs.config import EnvConfig, GroupConfig
+from hmars_rl.envs.rules import group_config
 from hmars_rl.envs.view import PlannerView
 from hmars_rl.errors import ConfigError, MapError
 from hmars_rl.planning.base import (Alternative, Decision, Planner, can_defuse_now, defuse_action, path_action,
                                     per_world_cache, register)
-from hmars_rl.planning.rewards import group_reward
+from hmars_rl.planning.rewards import group_reward, reward_radius
 from hmars_rl.planning.valueiter import greedy_path, neighbour_table, value_iteration
 from hmars_rl.world import World
 from hmars_rl.world import belief as bel
-from hmars_rl.world.paths import distance_field, shortest_path
-
-_SQRT2 = math.sqrt(2.0)
+from hmars_rl.world.paths import distance_field, path_cost, shortest_path
 
 
 # ------------------------------------------------------------------------- shared helpers
@@ -101,30 +100,13 @@ class WorldTables:
 world_tables = per_world_cache(WorldTables)
 
 
-def group_config(env_config: EnvConfig, group: str) -> GroupConfig:
-    return env_config.drones if group == "drones" else env_config.humans
-
-
-def reward_radius(group: str, cfg: GroupConfig) -> float:
-    """Radius of the footprint a group's reward sums over (and that a target claims)."""
-    return cfg.sensor_radius if group == "drones" else cfg.confirm_radius
-
-
 def cell_density(group: str, p: np.ndarray, cfg: GroupConfig) -> np.ndarray:
-    """Per-cell share of a group's reward: ``p`` (humans) or the expected entropy reduction of one reading (drones)."""
+    """Per-cell share of a group's reward: ``p`` (humans) or, for drones, the expected entropy
+    reduction of one reading in nats, clamped at 0 (:func:`hmars_rl.envs.rules.cell_information`)."""
     p = np.asarray(p, dtype=np.float64)
     if group == "drones":
-        return bel.expected_entropy_reduction(p, cfg.pd, cfg.pfa)
+        return rules.cell_information(p, cfg.pd, cfg.pfa)
     return p
-
-
-def path_cost(path: np.ndarray) -> float:
-    """Length of a path of adjacent cells: 1 per straight step, sqrt 2 per diagonal one."""
-    if len(path) < 2:
-        return 0.0
-    d = np.abs(np.diff(path, axis=0))
-    diag = (d[:, 0] > 0) & (d[:, 1] > 0)
-    return float((~diag).sum() + _SQRT2 * diag.sum())
 
 
 def later_in_group(view: PlannerView) -> list[bool]:
@@ -153,13 +135,9 @@ class Claims:
     def footprint_flat(self, cell: tuple[int, int], radius: float) -> np.ndarray:
         """Flat indices of the free cells within ``radius`` of ``cell``."""
         free = self.view.world.grid.free
-        h, w = free.shape
-        offs = bel.footprint_offsets(radius)
-        r, c = cell[0] + offs[:, 0], cell[1] + offs[:, 1]
-        keep = (r >= 0) & (r < h) & (c >= 0) & (c < w)
-        r, c = r[keep], c[keep]
+        r, c = bel.footprint_cells(cell, radius, free.shape)
         keep = free[r, c]
-        return r[keep] * w + c[keep]
+        return r[keep] * free.shape[1] + c[keep]
 
     def claim(self, group: str, flat: np.ndarray, factor: Optional[float] = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Multiply ``p`` at flat cells ``flat`` by ``factor`` (default: the claim discount) for ``group``.
@@ -183,19 +161,19 @@ def team_mine(view: PlannerView, env_config: EnvConfig) -> Optional[tuple[int, i
 
     ``None`` for single defusing, with fewer defusers than the team needs, or no open mine.
     Otherwise the mine whose ``team_size``-th nearest defuser (Euclidean) is nearest: the one
-    the team can gather at first (a mine with the team already on it scores its distance).
+    the team can gather at first (a mine with the team already on it scores its distance);
+    :func:`hmars_rl.envs.rules.team_mine` with ``score="kth_nearest"``.
     """
     need = env_config.defuse.team_size
     if need <= 1:
         return None
     mines = view.confirmed_open_mines
-    who = [a for a, g in enumerate(view.agent_groups) if group_config(env_config, g).can_defuse]
+    who = rules.defusers(view.agent_groups, env_config)
     if len(mines) == 0 or len(who) < need:
         return None
     pos = view.positions[who].astype(np.float64)
     d = np.sqrt(((pos[:, None, :] - mines[None, :, :]) ** 2).sum(-1))  # (defusers, mines)
-    score = np.sort(d, axis=0)[need - 1]
-    k = int(np.argmin(score))
+    k, _ = rules.team_mine(d, need, score="kth_nearest")
     return int(mines[k, 0]), int(mines[k, 1])
 
 
@@ -230,9 +208,8 @@ def defuse_target(view: PlannerView, a: int, env_config: EnvConfig, team: Option
         return can_defuse_now(view, a, env_config)
     if team is None or not group_config(env_config, view.agent_groups[a]).can_defuse:
         return None
-    r = env_config.defuse.radius
-    d2 = float(((view.positions[a] - np.asarray(team)) ** 2).sum())
-    return team if d2 <= r * r + 1e-9 else None
+    d = view.positions[a] - np.asarray(team)
+    return team if rules.in_defuse_range(d[0], d[1], env_config.defuse.radius) else None
 
 
 def choose_action(grid, pos: np.ndarray, path: np.ndarray, cfg: GroupConfig) -> tuple[int, bool]:
@@ -368,19 +345,20 @@ def stay_decision(name: str, group: str, pos: np.ndarray, phase: Any, region: Op
                     target_region=region, path=here, value=0.0, values={k: float(v) for k, v in values.items()})
 
 
-def _number(x: Any) -> bool:
+def is_number(x: Any) -> bool:
+    """A real number, not a bool (numpy scalars included)."""
     return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool)
 
 
 def check_common_params(gamma: Any, tol: Any, max_iter: Any, claim_discount: Any, n_alternatives: Any) -> None:
     """ConfigError naming the parameter when one of the shared planner parameters is out of range."""
-    if not (_number(gamma) and 0.0 <= gamma < 1.0):
+    if not (is_number(gamma) and 0.0 <= gamma < 1.0):
         raise ConfigError(f"planner.gamma: must lie in [0, 1), got {gamma!r}")
-    if not (_number(tol) and tol > 0):
+    if not (is_number(tol) and tol > 0):
         raise ConfigError(f"planner.tol: must be > 0, got {tol!r}")
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
         raise ConfigError(f"planner.max_iter: must be an integer >= 1, got {max_iter!r}")
-    if not (_number(claim_discount) and 0.0 <= claim_discount <= 1.0):
+    if not (is_number(claim_discount) and 0.0 <= claim_discount <= 1.0):
         raise ConfigError(f"planner.claim_discount: must lie in [0, 1], got {claim_discount!r}")
     if isinstance(n_alternatives, bool) or not isinstance(n_alternatives, (int, np.integer)) or n_alternatives < 0:
         raise ConfigError(f"planner.n_alternatives: must be an integer >= 0, got {n_alternatives!r}")
@@ -407,8 +385,7 @@ class MARS(Planner):
             raise ConfigError(f"planner.mars: unknown parameter(s) {sorted(params)} (known: gamma, tol, max_iter, "
                               "claim_discount, n_alternatives)")
         check_common_params(gamma, tol, max_iter, claim_discount, n_alternatives)
-        super().__init__(env_config, gamma=gamma, tol=tol, max_iter=max_iter, claim_discount=claim_discount,
-                         n_alternatives=n_alternatives)
+        super().__init__(env_config)
         self.gamma, self.tol, self.max_iter = float(gamma), float(tol), int(max_iter)
         self.claim_discount, self.n_alternatives = float(claim_discount), int(n_alternatives)
 

@@ -27,16 +27,17 @@ Unreachable mines are skipped; no mine left (or none reachable): stay.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Literal, Optional
+from typing import Any, Literal
 
 import numpy as np
 
 from hmars_rl.config import fld
+from hmars_rl.envs import rules
 from hmars_rl.envs.config import EnvConfig
 from hmars_rl.envs.view import PlannerView
 from hmars_rl.errors import ConfigError
 from hmars_rl.planning.base import Decision, Planner, can_defuse_now, defuse_action, register
-from hmars_rl.planning.baselines import Cell, PlanContext, _finish, parse_params
+from hmars_rl.planning.baselines import Cell, PlanContext, finish, in_defuse_range, parse_params
 
 
 @dataclasses.dataclass
@@ -51,7 +52,7 @@ class OraclePlanner(Planner):
     """Knows the mines; see the module docstring for how it receives them and what it does."""
 
     def __init__(self, env_config: EnvConfig, **params: Any):
-        super().__init__(env_config, **params)
+        super().__init__(env_config)
         self.p = parse_params(OracleParams, "oracle", params)
         self._core: Any = None
         self._env = 0
@@ -84,33 +85,27 @@ class OraclePlanner(Planner):
         ctx = PlanContext(view, self.env_config)
         cfg = ctx.cfg
         k = cfg.defuse.team_size
-        r2 = cfg.defuse.radius ** 2 + 1e-9
         confirmed = {(int(r), int(c)) for r, c in view.confirmed_open_mines}
 
         def in_range(a: int, m: Cell) -> bool:
-            p = view.positions[a]
-            return float((p[0] - m[0]) ** 2 + (p[1] - m[1]) ** 2) <= r2
+            return in_defuse_range(view, a, m, cfg)
 
         def dist(a: int, m: Cell) -> float:
             return 0.0 if in_range(a, m) else float(ctx.dist(a)[m])
 
-        defusers = [a for a in range(ctx.A) if ctx.gcfg(a).can_defuse]
+        defusers = rules.defusers(view.agent_groups, cfg)
         assigned: dict[int, Cell] = {}
         free_mines = list(mines)
         todo = list(defusers)
         while free_mines and len(todo) >= k:
-            best: Optional[tuple[float, Cell, list[int]]] = None
-            for m in free_mines:
-                d = sorted((dist(a, m), a) for a in todo)[:k]
-                cost = sum(x for x, _ in d)
-                if np.isfinite(cost) and (best is None or cost < best[0]):
-                    best = (cost, m, [a for _, a in d])
+            best = rules.team_mine(np.array([[dist(a, m) for m in free_mines] for a in todo]), k, score="sum_nearest")
             if best is None:
                 break
-            for a in best[2]:
-                assigned[a] = best[1]
+            m = free_mines[best[0]]
+            for a in [todo[i] for i in best[1]]:
+                assigned[a] = m
                 todo.remove(a)
-            free_mines.remove(best[1])
+            free_mines.remove(m)
         for a in todo:  # leftovers: the nearest remaining mine, else the nearest assigned one
             for pool in (free_mines, list(set(assigned.values()))):
                 reach = [(dist(a, m), m) for m in pool if np.isfinite(dist(a, m))]
@@ -142,7 +137,7 @@ class OraclePlanner(Planner):
                 out[a] = ctx.stay(a)
             else:
                 out[a] = ctx.move_to(a, m, -float(d[m]), {"distance": float(d[m])})
-        return _finish(view, out)
+        return finish(view, out)
 
     def actions(self, view: PlannerView, truth: Any = None) -> np.ndarray:
         """(A,) the next action of every agent, in the view's agent order."""

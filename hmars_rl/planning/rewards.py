@@ -17,6 +17,12 @@ from hmars_rl.envs.config import GroupConfig
 from hmars_rl.world import belief as bel
 
 
+def reward_radius(group: str, cfg: GroupConfig) -> float:
+    """Radius of the footprint ``group``'s reward sums over (and that a planner's target claims):
+    the sensor radius for drones, the confirm radius for humans."""
+    return cfg.sensor_radius if group == "drones" else cfg.confirm_radius
+
+
 def footprint_values(values: np.ndarray, rows: np.ndarray, cols: np.ndarray, radius: float) -> np.ndarray:
     """(K, F) ``values`` (H, W) at the footprint of each of the K cells; 0 off the map."""
     h, w = values.shape

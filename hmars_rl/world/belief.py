@@ -157,6 +157,16 @@ def footprint_offsets(radius: float) -> np.ndarray:
     return out
 
 
+def footprint_cells(cell: tuple[int, int], radius: float, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and columns of the footprint of ``radius`` around ``cell`` (row, col) that lie on a map of
+    ``shape``, in :func:`footprint_offsets` order (obstacles included: callers that want free
+    cells only filter them)."""
+    offs = footprint_offsets(radius)
+    r, c = offs[:, 0] + int(cell[0]), offs[:, 1] + int(cell[1])
+    ok = (r >= 0) & (r < shape[0]) & (c >= 0) & (c < shape[1])
+    return r[ok], c[ok]
+
+
 @lru_cache(maxsize=64)
 def sight_lines(radius: float) -> tuple[np.ndarray, np.ndarray]:
     """The cells strictly between the sensor and each footprint cell, for line of sight.

@@ -184,10 +184,6 @@ class GridMap:
             raise MapError(f"{self.name}: cell (row={row}, col={col}) is an obstacle or outside the searchable area")
         return i
 
-    def with_connectivity(self, connectivity: int) -> "GridMap":
-        """The same source cells under another connectivity (the component may change)."""
-        return GridMap.from_occupancy(self.free, cell_size_m=self.cell_size_m, name=self.name, connectivity=connectivity)
-
     def fingerprint(self) -> str:
         """A hash of the grid and its parameters: the key of on-disk caches."""
         import hashlib

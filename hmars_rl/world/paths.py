@@ -19,7 +19,7 @@ import numpy as np
 from scipy.sparse.csgraph import breadth_first_order, dijkstra
 
 from hmars_rl.errors import MapError
-from hmars_rl.world.grid import MOVES, GridMap, move_cost, n_moves, step_is_legal
+from hmars_rl.world.grid import MOVES, GridMap, n_moves, step_is_legal
 
 #: Columns of a Moving AI ``.scen`` line, in file order.
 SCEN_FIELDS = ("bucket", "map", "width", "height", "start_x", "start_y", "goal_x", "goal_y", "optimal_length")
@@ -33,7 +33,6 @@ _BFS_MIN_CELLS = 4096
 # Move index of each (d_row, d_col) in {-1, 0, 1}^2, looked up as _MOVE_OF[d_row + 1, d_col + 1].
 _MOVE_OF = np.full((3, 3), -1, dtype=np.int64)
 _MOVE_OF[MOVES[:, 0] + 1, MOVES[:, 1] + 1] = np.arange(len(MOVES))
-_MOVE_COSTS = np.array([move_cost(m) for m in range(len(MOVES))])
 
 Cell = int | np.integer | tuple[int, int] | Sequence[int]
 
@@ -159,8 +158,27 @@ def descend(grid: GridMap, field: np.ndarray, start: Cell) -> np.ndarray:
     return grid.cells[np.array(chain, dtype=np.int64)].copy()
 
 
+_SQRT2 = float(np.sqrt(2.0))
+
+
+def path_cost(path: np.ndarray | Sequence[Sequence[int]]) -> float:
+    """Length in cells of a path of adjacent cells: 1 per straight step, sqrt 2 per diagonal one,
+    0 for a repeated cell (a "stay"). Geometry only, nothing is checked (a flyer's path may cross
+    obstacles): :func:`path_length` is the checked form.
+
+    Counted as ``straight + sqrt(2) * diagonal``, one rounding whatever the path's length.
+    """
+    cells = np.asarray(path, dtype=np.int64).reshape(-1, 2)
+    if len(cells) < 2:
+        return 0.0
+    d = np.abs(np.diff(cells, axis=0))
+    diag = (d[:, 0] > 0) & (d[:, 1] > 0)
+    straight = (d[:, 0] > 0) != (d[:, 1] > 0)
+    return float(straight.sum() + _SQRT2 * diag.sum())
+
+
 def path_length(grid: GridMap, path: np.ndarray | Sequence[Sequence[int]]) -> float:
-    """Sum of the step costs along ``path``, each step checked with :func:`step_is_legal`.
+    """:func:`path_cost` of ``path``, each step checked with :func:`step_is_legal`.
 
     A repeated cell (a "stay") costs 0.
 
@@ -188,7 +206,7 @@ def path_length(grid: GridMap, path: np.ndarray | Sequence[Sequence[int]]) -> fl
             f"{grid.name}: path step {k} from {tuple(cells[k].tolist())} to {tuple(cells[k + 1].tolist())} "
             f"is not a legal {grid.connectivity}-connected move"
         )
-    return float(_MOVE_COSTS[moves].sum())
+    return path_cost(cells)
 
 
 def pair_distances(
