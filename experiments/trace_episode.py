@@ -40,8 +40,9 @@ def main() -> None:
     exp = load_config(args.config)
     env = dataclasses.replace(exp.env, map=dataclasses.replace(exp.env.map, seed=args.heldout_seed))
     learned = args.checkpoint != "hmars"
-    core, planner = episode_setup(env, None, args.map_offset, "learned" if learned else "hmars", args.seed,
-                                  args.steps, args.checkpoint if learned else None, 1.0)
+    ep = episode_setup(env, None, args.map_offset, "learned" if learned else "hmars", args.seed,
+                       args.steps, args.checkpoint if learned else None, 1.0)
+    core, planner = ep.core, ep.planner
     humans = [a for a, g in enumerate(core.agent_group) if g == "humans"]
     rows = []
 

@@ -17,13 +17,13 @@ import numpy as np
 import torch
 from torch import nn
 
+from hmars_rl.envs.config import GROUPS
 from hmars_rl.envs.core import SearchCore
 from hmars_rl.policies.cell import CellPolicy
 from hmars_rl.policies.critic import CentralCritic
 from hmars_rl.policies.region import RegionPolicy, masked_logits, pool_by_world, region_pool_matrix
 from hmars_rl.policies.config import PolicyConfig
 
-GROUPS = ("drones", "humans")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,7 +91,7 @@ def region_mask(core: SearchCore) -> torch.Tensor:
 
 def agent_regions(core: SearchCore) -> torch.Tensor:
     """(B, A) finest region under each agent (-1 over an obstacle)."""
-    return core._lookup(core.region, core.pos_flat())
+    return core.lookup(core.region, core.pos_flat())
 
 
 class Options:
