@@ -20,11 +20,12 @@ from tqdm import tqdm
 
 from hmars_rl.envs.config import EnvConfig
 from hmars_rl.envs.core import SearchCore
-from hmars_rl.humans.follower import FollowerHuman
 from hmars_rl.envs.view import planner_view
+from hmars_rl.humans.follower import FollowerHuman
 from hmars_rl.planning import make_planner
 from hmars_rl.world import World
 from hmars_rl.world.generators import generate
+from hmars_rl.world.grid import GridMap
 from hmars_rl.world.hierarchy import build_hierarchy
 from hmars_rl.world.maps import load_map
 
@@ -36,7 +37,6 @@ DEFAULT_MAPS = ("grid9x5", "random32", "random100", "city200") + STREET_256 + ST
 
 def make_bench_world(name: str, maps_dir: Optional[str] = None) -> World:
     """The worlds of the benchmark: the paper's 45-state game, procedural maps, street maps."""
-    from hmars_rl.world.grid import GridMap
 
     n_regions = None
     if name == "grid9x5":  # the 45-state Minesweeper game of MARS

@@ -19,7 +19,10 @@ from typing import Optional, Sequence
 import numpy as np
 
 from hmars_rl.envs.config import EnvConfig
+from hmars_rl.envs.factory import build_grid, build_world
 from hmars_rl.errors import ConfigError
+from hmars_rl.evaluation.bench_planners import make_bench_world
+from hmars_rl.policies.planner import check_temperatures
 from hmars_rl.rollout.episode import Episode, make_episode, run_episode
 from hmars_rl.stats import mean_ci, paired_difference, paired_ratio
 
@@ -27,11 +30,8 @@ EVAL_PLANNERS = ("learned", "hmars", "oracle")
 
 
 def _world(env_config: EnvConfig, map_name: Optional[str], offset: int):
-    from hmars_rl.envs.factory import build_grid, build_world
-
     if map_name is None:
         return build_world(build_grid(env_config.map, seed_offset=offset), env_config.hierarchy)
-    from hmars_rl.evaluation.bench_planners import make_bench_world
 
     return make_bench_world(map_name, env_config.map.maps_dir)
 
@@ -132,7 +132,6 @@ def evaluate(env_config: EnvConfig, checkpoint: str | Sequence[str], *, maps: Op
     if repeats < 1 or (maps and repeats != 1):
         raise ConfigError(f"repeats: {repeats} episodes per procedural map; must be >= 1, and 1 with named maps "
                           f"(their --episodes are already seeds per map), got maps {list(maps or [])}")
-    from hmars_rl.policies.planner import check_temperatures
 
     check_temperatures(temperature, region_temperature)
     if maps:

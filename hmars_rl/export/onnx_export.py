@@ -31,10 +31,13 @@ import torch
 
 from hmars_rl.config import from_dict, to_dict
 from hmars_rl.envs.config import EnvConfig
+from hmars_rl.envs.factory import build_grid, build_world
 from hmars_rl.errors import ConfigError
+from hmars_rl.policies.checkpoint import env_of_checkpoint, load_policy, versions
 from hmars_rl.policies.region import MASKED_LOGIT, region_pool_matrix
 from hmars_rl.world import World
 from hmars_rl.world.grid import MOVE_NAMES, MOVES, n_moves
+from hmars_rl.world.paths import distance_grid
 
 #: Bump when a tensor, a channel or a manifest field changes meaning.
 # 2: regional channels 6-7 are region_information and mates_goals (were entropy, obstacles);
@@ -127,7 +130,6 @@ def build_manifest(spec, env: EnvConfig, option_timeout: int, max_regions: int, 
     :param region_draws: how the team samples region choices (``PolicyConfig.region_draws``).
     :param source: where the weights came from (checkpoint path and digest), or ``None``.
     """
-    from hmars_rl.policies.checkpoint import versions
 
     g, k, n_act = spec.global_size, spec.window, spec.n_actions
     actions = action_table(env.map.connectivity)
@@ -161,10 +163,10 @@ def build_manifest(spec, env: EnvConfig, option_timeout: int, max_regions: int, 
             "outputs": [_tensor("logits", [batch, n_act])],
         }
     names = [f"drone_{i}" for i in range(env.drones.count)] + [f"human_{i}" for i in range(env.humans.count)]
-    versions = {key: v for key, v in versions().items() if key != "format"}
+    made_by = {key: v for key, v in versions().items() if key != "format"}
     return {
         "schema_version": SCHEMA_VERSION,
-        "producer": {**versions, "onnx": onnx.__version__, "opset": int(opset)},
+        "producer": {**made_by, "onnx": onnx.__version__, "opset": int(opset)},
         "source": source,
         "sizes": {"global_size": g, "window": k, "window_radius": (k - 1) // 2, "max_regions": int(max_regions),
                   "n_actions": n_act, "image_channels": len(images), "window_channels": len(window)},
@@ -331,7 +333,6 @@ def map_arrays(world: World, global_size: int, max_regions: int, *,
         "adjacency": adjacency, "medoids": medoids, "region_sizes": sizes,
     }
     if goal_distances:
-        from hmars_rl.world.paths import distance_grid
 
         dist = np.full((max_regions, *grid.shape), np.inf, dtype=np.float32)
         for r in range(k):
@@ -357,7 +358,6 @@ def write_map(folder: Path, world: World, global_size: int, max_regions: int, *,
 def _load_world(env: EnvConfig, map_name: Optional[str], maps_dir) -> World:
     """The checkpoint's training map (the first of its pool), or map file ``map_name`` with the
     training config's cell size, connectivity and hierarchy parameters."""
-    from hmars_rl.envs.factory import build_grid, build_world
 
     cfg = env.map
     if map_name is not None:
@@ -460,7 +460,6 @@ def export_checkpoint(checkpoint: str, out_dir: str, *, map_name: Optional[str] 
     :raises CheckpointError: the checkpoint is missing, damaged or of another version.
     :raises ConfigError: the map has more regions than ``max_regions``.
     """
-    from hmars_rl.policies.checkpoint import env_of_checkpoint, load_policy
 
     policy = load_policy(checkpoint)
     env = env_of_checkpoint(checkpoint)

@@ -22,6 +22,10 @@ import numpy as np
 
 from hmars_rl.guidance.config import HEATMAP_TYPES, GuidanceConfig
 from hmars_rl.guidance.heatmap import CELL_PHASES, build_heatmap, visual_load
+from hmars_rl.guidance.render import new_figure, save_figure
+from hmars_rl.guidance.streams import TeamGuidance
+from hmars_rl.rollout.episode import make_episode, run_episode
+from hmars_rl.stats import mean_ci
 
 METRICS = ("items", "entropy_bits", "coverage", "salience")
 PHASE_GROUPS = ("all", "phase 2", "phases 1/3")
@@ -34,8 +38,6 @@ def _phase_group(phase) -> str:
 def compare_episode(world, env_config, planner_name: str, seed: int, *, steps: int,
                     guidance: Optional[GuidanceConfig] = None, compliance: float = 1.0) -> dict:
     """One seeded episode; per type and phase group, the sums and counts of every metric."""
-    from hmars_rl.rollout.episode import make_episode, run_episode
-    from hmars_rl.guidance.streams import TeamGuidance
 
     cfg = dataclasses.replace(env_config, seed=seed, max_steps=steps)
     gcfg = guidance or GuidanceConfig()
@@ -75,8 +77,6 @@ def compare_episode(world, env_config, planner_name: str, seed: int, *, steps: i
 
 
 def _mean_ci(xs: Sequence[float]) -> dict:
-    from hmars_rl.stats import mean_ci
-
     xs = [x for x in xs if np.isfinite(x)]
     if not xs:
         return {"mean": None, "ci95": None}
@@ -185,8 +185,6 @@ def comparison_markdown(result: dict) -> str:
 def plot_comparison(result: dict, path: str | Path) -> Path:
     """Bars per descriptive type: items read (log), entropy, coverage and salience, by phase."""
     from matplotlib import colormaps
-
-    from hmars_rl.guidance.render import new_figure, save_figure
 
     fig = new_figure((12.5, 3.6))
     axes = fig.subplots(1, 4)

@@ -15,6 +15,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from hmars_rl.envs.view import PlannerView
+from hmars_rl.errors import HmarsError
 from hmars_rl.guidance.render import BELIEF_OBSTACLE_RGB
 from hmars_rl.planning.base import Decision
 
@@ -88,8 +89,6 @@ def save_mp4(frames: Sequence[Image.Image], path: str | Path, *, fps: float = 8.
     """
     import shutil
     import subprocess
-
-    from hmars_rl.errors import HmarsError
 
     if not frames:
         raise ValueError("no frames to write")

@@ -35,7 +35,13 @@ from hmars_rl.envs.view import PlannerView
 from hmars_rl.errors import ConfigError, HmarsError
 from hmars_rl.guidance.config import GuidanceConfig, check_heatmap_type, check_modality
 from hmars_rl.guidance.heatmap import Heatmap, build_heatmap, target_cells, visual_load
-from hmars_rl.guidance.message import SCHEMA_VERSION, finite_or_none, heatmap_entry, path_entry
+from hmars_rl.guidance.message import (
+    SCHEMA_VERSION,
+    finite_or_none,
+    heatmap_entry,
+    path_entry,
+    validate_message,
+)
 from hmars_rl.guidance.rationale import build_rationale
 from hmars_rl.guidance.stability import Recommendation, Stabiliser, StabilityEvent
 from hmars_rl.planning.base import Decision, path_action
@@ -317,8 +323,6 @@ class MessageWriter:
         self.count = 0
 
     def __call__(self, view: PlannerView, messages: dict[str, dict]) -> None:
-        from hmars_rl.guidance.message import validate_message
-
         for m in messages.values():
             if self.validate:
                 validate_message(m)

@@ -12,6 +12,7 @@ import numpy as np
 
 from hmars_rl.envs.config import EnvConfig
 from hmars_rl.envs.view import PlannerView
+from hmars_rl.errors import ConfigError
 from hmars_rl.planning.base import Decision, can_defuse_now, defuse_action
 from hmars_rl.planning.rewards import human_reward
 from hmars_rl.world.grid import MOVES, n_moves, step_is_legal
@@ -34,7 +35,6 @@ class FollowerHuman:
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.compliance <= 1.0:
-            from hmars_rl.errors import ConfigError
 
             raise ConfigError(f"compliance: must lie in [0, 1], got {self.compliance!r}")
         self.rng = np.random.default_rng(self.seed)

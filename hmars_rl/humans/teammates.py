@@ -41,12 +41,13 @@ from typing import Any, Optional
 
 import numpy as np
 
-from hmars_rl.envs.config import EnvConfig
-from hmars_rl.humans.follower import FollowerHuman
-from hmars_rl.envs.view import PlannerView
 from hmars_rl.config import check, check_probability
+from hmars_rl.envs.config import EnvConfig
+from hmars_rl.envs.view import PlannerView
+from hmars_rl.humans.follower import FollowerHuman
 from hmars_rl.planning.base import Decision, can_defuse_now, defuse_action, move_action
 from hmars_rl.world.grid import MOVES, n_moves, step_is_legal
+from hmars_rl.world.paths import advance_path, distance_field, shortest_path
 
 
 def legal_moves(view: PlannerView, agent: int, env_config: EnvConfig) -> list[int]:
@@ -65,7 +66,6 @@ def step_toward(view: PlannerView, agent: int, goal: tuple[int, int], env_config
     distance plus 8 cells (cheap on large maps); where that finds no way, the move nearest in
     straight line is taken. Ties are broken at random; stay (0) when no move gets nearer.
     """
-    from hmars_rl.world.paths import distance_field
 
     grid = view.world.grid
     r, c = (int(x) for x in view.positions[agent])
@@ -244,8 +244,6 @@ class HeatmapTeammate(ArrowsTeammate):
     def _walk(self, view: PlannerView, pos: tuple[int, int], goal: tuple[int, int], agent: int,
               env_config: EnvConfig) -> int:
         """The next move along a shortest path to ``goal`` (kept between steps)."""
-        from hmars_rl.world.paths import advance_path
-        from hmars_rl.world.paths import shortest_path
 
         if self.path is None or tuple(self.path[-1]) != tuple(goal):
             self.path = shortest_path(view.world.grid, pos, goal)

@@ -22,7 +22,10 @@ from hmars_rl.envs.config import EnvConfig
 from hmars_rl.envs.view import PlannerView
 from hmars_rl.errors import ConfigError
 from hmars_rl.planning.base import Decision, Planner, register
+from hmars_rl.policies.checkpoint import load_policy
+from hmars_rl.policies.team import TeamController, TeamSpec
 from hmars_rl.world.grid import MOVES
+from hmars_rl.world.paths import descend
 
 
 def check_temperatures(temperature: float, region_temperature: Optional[float], where: str = "") -> None:
@@ -58,7 +61,6 @@ class LearnedPlanner(Planner):
         if policy is None:
             if checkpoint is None:
                 raise ConfigError("planner.learned: needs checkpoint=PATH")
-            from hmars_rl.policies.checkpoint import load_policy
 
             policy = load_policy(checkpoint)
         check_temperatures(temperature, region_temperature, "planner.learned: ")
@@ -72,7 +74,6 @@ class LearnedPlanner(Planner):
 
     def attach(self, core: Any, env: int = 0) -> "LearnedPlanner":
         """Plan environment 0 of a batch-1 ``core``; returns self."""
-        from hmars_rl.policies.team import TeamController, TeamSpec
 
         if core.B != 1 or env != 0:
             raise ValueError(f"the learned planner plans a batch-1 core, got batch {core.B} (env {env})")
@@ -114,6 +115,5 @@ class LearnedPlanner(Planner):
         grid = view.world.grid
         if inside or goal < 0 or not grid.free[int(pos[0]), int(pos[1])]:
             return np.concatenate([here, step]) if action != 0 and action < len(MOVES) else here
-        from hmars_rl.world.paths import descend
 
         return descend(grid, view.world.region_distances[goal], (int(pos[0]), int(pos[1])))

@@ -46,10 +46,21 @@ from typing import Literal, Optional, Sequence
 
 import numpy as np
 
-from hmars_rl.analysis.granger import GrangerConfig
+from hmars_rl.analysis.fluency import fluency_metrics
+from hmars_rl.analysis.granger import GrangerConfig, granger_leadership
 from hmars_rl.config import check, fld, to_dict
 from hmars_rl.errors import ConfigError
-from hmars_rl.guidance.switching import SwitchingConfig
+from hmars_rl.evaluation.bench_planners import make_bench_world
+from hmars_rl.guidance.streams import TeamGuidance
+from hmars_rl.guidance.switching import (
+    HeatmapSwitcher,
+    Moment,
+    SwitchingConfig,
+    apply_holder,
+)
+from hmars_rl.humans.teammates import Confederate, HeatmapTeammate
+from hmars_rl.rollout.episode import make_episode, run_episode
+from hmars_rl.study.stats import summarise_study
 
 CONDITIONS: dict[int, str] = {
     1: "participant heatmap + arrows, confederate arrows",
@@ -238,7 +249,6 @@ def leadership(traj_p: np.ndarray, traj_c: np.ndarray, dt: float, study: StudyCo
 
     :return: ``{'start_s', 'end_s', 'leader'}`` lists; no windows when the round is shorter than one.
     """
-    from hmars_rl.analysis.granger import granger_leadership
 
     g = study.granger
     if len(traj_p) - 1 < g.window_samples(dt):
@@ -296,11 +306,6 @@ def run_round(spec: RoundSpec, world, env_config, guidance_config, study: StudyC
     :param env_config: the simulator's config (its map section is ignored: ``world`` is used).
     :param guidance_config: the guidance; every stream's modality is set per condition.
     """
-    from hmars_rl.analysis.fluency import fluency_metrics
-    from hmars_rl.humans.teammates import Confederate, HeatmapTeammate
-    from hmars_rl.rollout.episode import make_episode, run_episode
-    from hmars_rl.guidance.streams import TeamGuidance
-    from hmars_rl.guidance.switching import HeatmapSwitcher, Moment, apply_holder
 
     dt = float(guidance_config.step_seconds)
     cfg = dataclasses.replace(env_config, seed=spec.seed, max_steps=study.steps)
@@ -393,8 +398,6 @@ _WORLDS: dict = {}
 
 
 def _world(name: str, maps_dir: Optional[str]):
-    from hmars_rl.evaluation.bench_planners import make_bench_world
-
     if name not in _WORLDS:
         _WORLDS[name] = make_bench_world(name, maps_dir)
     return _WORLDS[name]
@@ -419,8 +422,6 @@ def run_study(study: StudyConfig, env_config, guidance_config, *, maps_dir: Opti
     :return: ``{'label', 'config', 'rounds', 'summary', 'tests', ...}``, JSON-ready.
     """
     from tqdm import tqdm
-
-    from hmars_rl.study.stats import summarise_study
 
     study.validate(guidance_config.step_seconds)
     if env_config.humans.count != 2:
