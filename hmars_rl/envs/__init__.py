@@ -11,13 +11,14 @@ from typing import Optional, Sequence
 
 from hmars_rl.envs.config import EnvConfig
 from hmars_rl.envs.factory import make_core, make_worlds
+from hmars_rl.envs.pettingzoo_env import SearchParallelEnv
+from hmars_rl.envs.torchrl_env import SearchTorchRLEnv
 from hmars_rl.envs.view import PlannerView, planner_view
 from hmars_rl.world import World
 
 
 def make_parallel_env(config: Optional[EnvConfig] = None, *, worlds: Optional[Sequence[World]] = None):
     """The PettingZoo face over a one-environment core."""
-    from hmars_rl.envs.pettingzoo_env import SearchParallelEnv
 
     return SearchParallelEnv(make_core(config or EnvConfig(), 1, worlds=worlds))
 
@@ -25,7 +26,6 @@ def make_parallel_env(config: Optional[EnvConfig] = None, *, worlds: Optional[Se
 def make_torchrl_env(config: Optional[EnvConfig] = None, batch_size: int = 1, *,
                      worlds: Optional[Sequence[World]] = None, device: str = "cpu"):
     """The TorchRL face over a core of ``batch_size`` environments."""
-    from hmars_rl.envs.torchrl_env import SearchTorchRLEnv
 
     return SearchTorchRLEnv(make_core(config or EnvConfig(), batch_size, worlds=worlds, device=device))
 

@@ -26,6 +26,7 @@ from hmars_rl.errors import ConfigError
 from hmars_rl.world import World
 from hmars_rl.world import belief as bel
 from hmars_rl.world.grid import MOVES, n_moves, step_is_legal
+from hmars_rl.world.maps import load_image
 
 
 @dataclasses.dataclass(frozen=True)
@@ -297,7 +298,6 @@ class SearchCore:
         """table[b, flat[b, ...]] for a (B, HW + 1) table and a (B, ...) index."""
         return torch.gather(table, 1, flat.reshape(self.B, -1)).reshape(flat.shape)
 
-
     def _move_table_rows(self) -> torch.Tensor:
         """(B, A) row of every agent in the flattened (world, walk/fly, cell) move table."""
         kind = self.fly.long()[None, :]
@@ -351,7 +351,6 @@ class SearchCore:
 
     def _prior_image(self) -> np.ndarray:
         if not hasattr(self, "_prior_image_cache"):
-            from hmars_rl.world.maps import load_image
             from pathlib import Path
 
             path = Path(self.config.targets.prior_image)

@@ -7,9 +7,13 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 from hmars_rl.envs.config import EnvConfig, HierarchyConfig, MapConfig
+from hmars_rl.envs.core import SearchCore
 from hmars_rl.errors import ConfigError
 from hmars_rl.world import World
+from hmars_rl.world.generators import generate
 from hmars_rl.world.grid import GridMap
+from hmars_rl.world.hierarchy import build_hierarchy
+from hmars_rl.world.maps import load_map
 
 
 def default_cache_dir() -> Path:
@@ -21,10 +25,8 @@ def default_cache_dir() -> Path:
 def build_grid(cfg: MapConfig, *, seed_offset: int = 0) -> GridMap:
     """The map a config names: a seeded procedural map or a file found on the maps search path."""
     if cfg.source == "file":
-        from hmars_rl.world.maps import load_map
 
         return load_map(cfg.name, maps_dir=cfg.maps_dir, cell_size_m=cfg.cell_size_m, connectivity=cfg.connectivity)
-    from hmars_rl.world.generators import generate
 
     return generate(cfg.generator, cfg.height, cfg.width, seed=cfg.seed + seed_offset, cell_size_m=cfg.cell_size_m,
                     connectivity=cfg.connectivity, **cfg.params)
@@ -32,7 +34,6 @@ def build_grid(cfg: MapConfig, *, seed_offset: int = 0) -> GridMap:
 
 def build_world(grid: GridMap, cfg: HierarchyConfig) -> World:
     """The map with its METIS hierarchy (from the disk cache when enabled)."""
-    from hmars_rl.world.hierarchy import build_hierarchy
 
     cache = (Path(cfg.cache_dir) if cfg.cache_dir else default_cache_dir()) if cfg.cache else None
     return World(grid, build_hierarchy(grid, levels=cfg.levels, n_regions=cfg.n_regions, seed=cfg.seed, cache_dir=cache))
@@ -69,7 +70,6 @@ def make_worlds(config: EnvConfig, n_maps: int = 1, *, grid: Optional[GridMap] =
 def make_core(config: EnvConfig, batch_size: int = 1, *, worlds: Optional[Sequence[World]] = None,
               device: str = "cpu"):
     """The batched :class:`~hmars_rl.envs.core.SearchCore` for a config."""
-    from hmars_rl.envs.core import SearchCore
 
     worlds = list(worlds) if worlds is not None else make_worlds(config)
     check_start_cells(config, worlds)

@@ -20,6 +20,7 @@ from hmars_rl.envs.config import EnvConfig
 from hmars_rl.envs.rules import defusable, group_config
 from hmars_rl.envs.view import PlannerView
 from hmars_rl.errors import ConfigError
+from hmars_rl.world.grid import n_moves
 
 Phase = Union[Literal[1, 2, 3], Literal["flat"]]
 
@@ -151,7 +152,6 @@ def path_action(path: np.ndarray) -> int:
 
 def defuse_action(env_config: EnvConfig) -> int:
     """The simulator's index of the defuse action (after the moves)."""
-    from hmars_rl.world.grid import n_moves
 
     return n_moves(env_config.map.connectivity)
 

@@ -69,14 +69,22 @@ from hmars_rl.envs.config import EnvConfig, GroupConfig
 from hmars_rl.envs.rules import group_config
 from hmars_rl.envs.view import PlannerView
 from hmars_rl.errors import ConfigError, MapError
-from hmars_rl.planning.base import (Alternative, Decision, Planner, can_defuse_now, defuse_action, path_action,
-                                    per_world_cache, register)
+from hmars_rl.planning.base import (
+    Alternative,
+    Decision,
+    Planner,
+    can_defuse_now,
+    defuse_action,
+    path_action,
+    per_world_cache,
+    register,
+)
 from hmars_rl.planning.rewards import group_reward, reward_radius
 from hmars_rl.planning.valueiter import greedy_path, neighbour_table, value_iteration
 from hmars_rl.world import World
 from hmars_rl.world import belief as bel
+from hmars_rl.world.grid import MOVES, n_moves
 from hmars_rl.world.paths import distance_field, path_cost, shortest_path
-
 
 # ------------------------------------------------------------------------- shared helpers
 
@@ -225,7 +233,6 @@ def choose_action(grid, pos: np.ndarray, path: np.ndarray, cfg: GroupConfig) -> 
     """
     if not (cfg.fly_over_obstacles and cfg.speed > 1) or len(path) < 2:
         return path_action(path), False
-    from hmars_rl.world.grid import MOVES, n_moves
 
     h, w = grid.shape
     target = np.asarray(path[-1], dtype=np.int64)

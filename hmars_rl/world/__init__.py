@@ -8,6 +8,7 @@ import functools
 import numpy as np
 
 from hmars_rl.world.grid import GridMap
+from hmars_rl.world.paths import distance_field
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -29,7 +30,6 @@ class World:
         One multi-source Dijkstra per region, computed once per world (every simulator built on
         this world, e.g. one per evaluation episode, reuses it).
         """
-        from hmars_rl.world.paths import distance_field
 
         reg = self.finest.region_of_cell
         return np.stack([distance_field(self.grid, np.flatnonzero(reg == k))
