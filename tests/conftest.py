@@ -8,6 +8,27 @@ import pytest
 from hmars_rl.world import World
 from hmars_rl.world.grid import GridMap
 from hmars_rl.world.hierarchy import build_hierarchy
+from hmars_rl.world.maps import SHARED_MAPS, find_map_file
+
+
+def map_file(name: str):
+    """The file of map or scenario ``name`` on the search path (the shipped maps first, then
+    ``../shared/maps/movingai``); the test skips with the reason when no folder has it."""
+    path = find_map_file(name)
+    if path is None:
+        pytest.skip(f"map {name} not found ({SHARED_MAPS} absent or without it; the package ships only a few maps)")
+    return path
+
+
+def requires_map(*names: str):
+    """Mark a test that needs maps or scenario files beyond those shipped: it skips, with the
+    reason, when one is on no folder of the search path. ``pytest.param(..., marks=requires_map(n))``
+    marks one case of a parametrized test."""
+    missing = [n for n in names if find_map_file(n) is None]
+    return pytest.mark.skipif(
+        bool(missing),
+        reason=f"map {', '.join(missing)} not found ({SHARED_MAPS} absent or without it; the package ships only a few maps)",
+    )
 
 
 def load_benchmark(name: str):

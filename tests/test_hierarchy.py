@@ -21,6 +21,7 @@ from hmars_rl.world.hierarchy import (
     resolve_region_counts,
 )
 from hmars_rl.world.maps import load_map
+from tests.conftest import requires_map
 
 STREET_MAPS_256 = ("Berlin_0_256", "Berlin_1_256", "Boston_0_256", "NewYork_0_256", "Paris_0_256", "Paris_1_256")
 
@@ -448,7 +449,7 @@ def test_map_smaller_than_default_levels() -> None:
 STREET_MAPS_1024 = ("Berlin_0_1024", "Boston_0_1024", "NewYork_0_1024", "Paris_0_1024", "Paris_1_1024")
 
 
-@pytest.mark.parametrize("name", STREET_MAPS_1024)
+@pytest.mark.parametrize("name", [pytest.param(n, marks=requires_map(n)) for n in STREET_MAPS_1024])
 def test_large_street_maps_regions_connected(name: str) -> None:
     """Every region of the 2-level hierarchy of each 1024 street map (~800k cells) is connected."""
     from scipy.sparse.csgraph import connected_components

@@ -13,9 +13,9 @@ from hmars_rl.errors import MapError
 from hmars_rl.world.generators import GENERATORS, city_blocks, generate, random_obstacles, rooms
 from hmars_rl.world.grid import GridMap
 from hmars_rl.world.maps import MOVINGAI_URL, load_map, parse_movingai
+from tests.conftest import map_file
 
 REPO = Path(__file__).resolve().parents[1]
-MOVINGAI = REPO.parent / "shared" / "maps" / "movingai"
 
 ROWS = ["..@.", ".G@.", "...."]  # one component: the right column joins along the bottom row
 EXPECTED = np.array([[c in ".G" for c in row] for row in ROWS])
@@ -72,7 +72,7 @@ def test_npy_map(tmp_path: Path) -> None:
 @pytest.mark.parametrize("where", ["repo", "elsewhere"])
 def test_load_by_name_on_search_path(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, where: str) -> None:
     monkeypatch.delenv("HMARS_MAPS_DIR", raising=False)
-    monkeypatch.chdir(REPO if where == "repo" else tmp_path)  # ../shared from cwd, then from the project
+    monkeypatch.chdir(REPO if where == "repo" else tmp_path)  # the shipped maps, wherever the cwd
     grid = load_map("Boston_0_256")
     assert grid.name == "Boston_0_256"
     assert grid.shape == (256, 256)
@@ -141,8 +141,41 @@ def test_missing_map_points_to_movingai(tmp_path: Path, monkeypatch: pytest.Monk
     assert "movingai.com/benchmarks" in str(err.value) and MOVINGAI_URL in str(err.value)
 
 
+def test_shipped_maps_match_their_sums_and_the_full_set() -> None:
+    """The maps in the package are the Moving AI files byte for byte: their SHA256SUMS, and the
+    full set's copies where ``../shared/maps/movingai`` is beside the project."""
+    import hashlib
+
+    from hmars_rl.world.maps import SHARED_MAPS, SHIPPED_MAPS_DIR
+
+    sums = dict(reversed(line.split()) for line in (SHIPPED_MAPS_DIR / "SHA256SUMS").read_text().splitlines())
+    shipped = sorted(p.name for p in SHIPPED_MAPS_DIR.iterdir() if p.suffix in (".map", ".scen"))
+    assert sorted(sums) == shipped and "Boston_0_256.map" in sums
+    for name, digest in sums.items():
+        assert hashlib.sha256((SHIPPED_MAPS_DIR / name).read_bytes()).hexdigest() == digest, name
+    full = REPO / SHARED_MAPS / "SHA256SUMS"
+    if full.is_file():
+        full_sums = dict(reversed(line.split()) for line in full.read_text().splitlines())
+        assert {n: full_sums.get(n) for n in sums} == sums
+
+
+def test_search_order_explicit_then_env_then_shipped(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from hmars_rl.world.maps import SHIPPED_MAPS_DIR, resolve_map, search_path
+
+    mine, env = tmp_path / "mine", tmp_path / "env"
+    for folder, rows in ((mine, ROWS), (env, ["...."])):
+        folder.mkdir()
+        write(folder / "Boston_0_256.map", movingai_text(rows))
+    monkeypatch.setenv("HMARS_MAPS_DIR", str(env))
+    assert search_path(mine)[:3] == [mine, env, SHIPPED_MAPS_DIR]
+    assert resolve_map("Boston_0_256", mine) == mine / "Boston_0_256.map"
+    assert resolve_map("Boston_0_256") == env / "Boston_0_256.map"
+    monkeypatch.delenv("HMARS_MAPS_DIR")
+    assert resolve_map("Boston_0_256") == SHIPPED_MAPS_DIR / "Boston_0_256.map"
+
+
 def test_real_maps_in_both_line_endings_load() -> None:
-    raw = (MOVINGAI / "den312d.map").read_bytes()
+    raw = map_file("den312d.map").read_bytes()
     text = raw.decode("ascii")
     lf = parse_movingai(text.replace("\r\n", "\n"))
     crlf = parse_movingai(text.replace("\r\n", "\n").replace("\n", "\r\n"))

@@ -24,8 +24,8 @@ from hmars_rl.world.paths import (
     scenario_distances,
     shortest_path,
 )
+from tests.conftest import map_file
 
-MOVINGAI = Path(__file__).resolve().parents[2] / "shared" / "maps" / "movingai"
 SQRT2 = math.sqrt(2.0)
 
 # scenario file -> (map, lines, scenarios whose start/goal lie outside the largest component)
@@ -39,7 +39,7 @@ SCENARIOS = {
 
 @pytest.fixture(scope="module")
 def boston8() -> GridMap:
-    return load_map("Boston_0_256", maps_dir=MOVINGAI, connectivity=8)
+    return load_map("Boston_0_256", connectivity=8)
 
 
 # ----------------------------------------------------------------------------- real scenarios
@@ -48,8 +48,8 @@ def boston8() -> GridMap:
 @pytest.mark.parametrize("scen_file", sorted(SCENARIOS))
 def test_every_movingai_scenario_matches(scen_file: str) -> None:
     name, n_lines, n_outside = SCENARIOS[scen_file]
-    grid = load_map(name, maps_dir=MOVINGAI, connectivity=8)
-    scen = load_scenarios(MOVINGAI / scen_file)
+    grid = load_map(name, connectivity=8)
+    scen = load_scenarios(map_file(scen_file))
     assert len(scen) == n_lines and set(scen["map"]) == {f"{name}.map"}
     dist = scenario_distances(grid, scen)
     outside = np.isnan(dist)
@@ -57,14 +57,14 @@ def test_every_movingai_scenario_matches(scen_file: str) -> None:
     # re-solve those on the raw mask, where every cell of the file is searchable.
     assert int(outside.sum()) == n_outside
     if n_outside:
-        raw = GridMap(parse_movingai((MOVINGAI / f"{name}.map").read_text()), name=name, connectivity=8)
+        raw = GridMap(parse_movingai(map_file(f"{name}.map").read_text()), name=name, connectivity=8)
         dist[outside] = scenario_distances(raw, scen[outside])
     np.testing.assert_allclose(dist, scen["optimal_length"], rtol=0, atol=1e-6)
 
 
 def test_unbounded_scenario_search_matches_too() -> None:
-    grid = load_map("den312d", maps_dir=MOVINGAI, connectivity=8)
-    scen = load_scenarios(MOVINGAI / "den312d.map.scen")
+    grid = load_map("den312d", connectivity=8)
+    scen = load_scenarios(map_file("den312d.map.scen"))
     np.testing.assert_allclose(scenario_distances(grid, scen, slack=None), scen["optimal_length"], atol=1e-6)
 
 
@@ -81,13 +81,13 @@ def test_bounded_pairs_are_exact_within_the_bound(boston8: GridMap) -> None:
 
 
 def test_scenario_for_another_map_size(boston8: GridMap) -> None:
-    scen = load_scenarios(MOVINGAI / "den312d.map.scen")
+    scen = load_scenarios(map_file("den312d.map.scen"))
     with pytest.raises(MapError, match="81x65"):
         scenario_distances(boston8, scen)
 
 
 def test_load_scenarios_columns() -> None:
-    scen = load_scenarios(MOVINGAI / "Berlin_0_256.map.scen")
+    scen = load_scenarios(map_file("Berlin_0_256.map.scen"))
     first = scen[0]
     assert (first["bucket"], first["map"], first["width"], first["height"]) == (0, "Berlin_0_256.map", 256, 256)
     assert (first["start_x"], first["start_y"], first["goal_x"], first["goal_y"]) == (248, 165, 249, 164)
@@ -139,7 +139,7 @@ def test_8_connected_empty_grid_is_octile() -> None:
 
 
 def test_bfs_equals_dijkstra_on_a_street_map() -> None:
-    grid = load_map("Boston_0_256", maps_dir=MOVINGAI, connectivity=4)
+    grid = load_map("Boston_0_256", connectivity=4)
     for source in (0, grid.n_free // 3, grid.n_free - 1):
         np.testing.assert_array_equal(_bfs_distances(grid, source), dijkstra(grid.graph, indices=source))
 

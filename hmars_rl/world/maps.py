@@ -1,9 +1,12 @@
 """Loading maps: Moving AI ``.map`` files, PNG/NPY occupancy images and ASCII grids.
 
 Maps are named by file name (``Boston_0_256``) and found on a search path: an explicit
-``maps_dir``, then the ``HMARS_MAPS_DIR`` environment variable, then ``../shared/maps/movingai``
-seen from the working directory and from the project root. The Moving AI benchmark maps are by
-N. R. Sturtevant, "Benchmarks for Grid-Based Pathfinding", IEEE TCIAIG 4(2), 2012.
+``maps_dir``, then the ``HMARS_MAPS_DIR`` environment variable, then the maps shipped in the
+package (``hmars_rl/world/maps_data``: the 256x256 street maps, ``den312d``, ``maze-32-32-2``,
+``random-64-64-20`` and a few scenario files), then ``../shared/maps/movingai`` seen from the
+working directory and from the project root. The Moving AI benchmark maps are by
+N. R. Sturtevant, "Benchmarks for Grid-Based Pathfinding", IEEE TCIAIG 4(2), 2012
+(see ``maps_data/README.md``).
 """
 
 from __future__ import annotations
@@ -24,21 +27,42 @@ MOVINGAI_URL = "https://movingai.com/benchmarks"
 MAP_SUFFIXES = (".map", ".png", ".npy", ".txt")
 
 _PROJECT_ROOT = Path(__file__).resolve().parents[2]
+#: The Moving AI files shipped with the package, byte for byte (``maps_data/SHA256SUMS``).
+SHIPPED_MAPS_DIR = Path(__file__).resolve().parent / "maps_data"
+#: The full Moving AI set beside a checkout (relative to the working directory or the project).
+SHARED_MAPS = Path("..") / "shared" / "maps" / "movingai"
 
 
 def search_path(maps_dir: str | Path | None = None) -> list[Path]:
-    """The folders searched for a named map, in order."""
+    """The folders searched for a named map, in order (each folder once)."""
     dirs: list[Path] = []
     if maps_dir:
         dirs.append(Path(maps_dir))
     if os.environ.get("HMARS_MAPS_DIR"):
         dirs.append(Path(os.environ["HMARS_MAPS_DIR"]))
-    dirs += [Path.cwd() / ".." / "shared" / "maps" / "movingai", _PROJECT_ROOT / ".." / "shared" / "maps" / "movingai"]
-    return dirs
+    dirs += [SHIPPED_MAPS_DIR, Path.cwd() / SHARED_MAPS, _PROJECT_ROOT / SHARED_MAPS]
+    unique: list[Path] = []
+    for d in dirs:
+        if not any(_same_folder(d, u) for u in unique):
+            unique.append(d)
+    return unique
 
 
-def resolve_map(name: str | Path, maps_dir: str | Path | None = None) -> Path:
-    """The file of map ``name`` (a path, or a file name with or without its suffix)."""
+def _same_folder(a: Path, b: Path) -> bool:
+    try:
+        return a.resolve() == b.resolve()
+    except OSError:
+        return a == b
+
+
+def shipped_maps() -> list[str]:
+    """Names of the maps shipped with the package (``Boston_0_256``, ``den312d``, ...)."""
+    return sorted(p.stem for p in SHIPPED_MAPS_DIR.glob("*.map"))
+
+
+def find_map_file(name: str | Path, maps_dir: str | Path | None = None) -> Path | None:
+    """The file of ``name`` (a path, or a file name with or without a map suffix, e.g. a
+    ``.map.scen``) on :func:`search_path`, or ``None`` when no folder has it."""
     path = Path(name)
     if path.is_file():
         return path
@@ -46,10 +70,19 @@ def resolve_map(name: str | Path, maps_dir: str | Path | None = None) -> Path:
         for candidate in [folder / path.name] + [folder / f"{path.name}{s}" for s in MAP_SUFFIXES]:
             if candidate.is_file():
                 return candidate
+    return None
+
+
+def resolve_map(name: str | Path, maps_dir: str | Path | None = None) -> Path:
+    """The file of map ``name`` (a path, or a file name with or without its suffix)."""
+    found = find_map_file(name, maps_dir)
+    if found is not None:
+        return found
     looked = ", ".join(str(d) for d in search_path(maps_dir))
     raise MapError(
-        f"map {str(name)!r} not found (looked in: {looked}); pass --maps-dir or set HMARS_MAPS_DIR, "
-        f"or download it from {MOVINGAI_URL}"
+        f"map {str(name)!r} not found (looked in: {looked}); the package ships only "
+        f"{', '.join(shipped_maps())}. Download it from {MOVINGAI_URL} (the .map file) into a folder "
+        f"and pass --maps-dir FOLDER or set HMARS_MAPS_DIR=FOLDER, or keep the full set at {SHARED_MAPS}"
     )
 
 
