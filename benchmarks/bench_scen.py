@@ -25,9 +25,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from hmars_rl.errors import HmarsError
 from hmars_rl.world.grid import GridMap
-from hmars_rl.world.maps import load_map, parse_movingai, resolve_map, search_path
+from hmars_rl.world.maps import load_map, parse_movingai, search_path
 from hmars_rl.world.paths import load_scenarios, scenario_distances
 
 DEFAULT_PATTERNS = ("*_1024.map", "*_256.map")
@@ -36,14 +35,17 @@ TOLERANCE = 1e-6
 STEP = 64
 
 
-def find_maps(maps_dir: Path, patterns: tuple[str, ...]) -> list[tuple[Path, Path]]:
-    """(map, scenario file) pairs under ``maps_dir`` for the maps that have a ``.map.scen``."""
-    out = []
+def find_maps(maps_dirs: list[Path], patterns: tuple[str, ...]) -> list[tuple[Path, Path]]:
+    """(map, scenario file) pairs under ``maps_dirs`` for the maps that have a ``.map.scen``;
+    a map name found in several folders is taken from the first."""
+    out, seen = [], set()
     for pattern in patterns:
-        for map_path in sorted(maps_dir.glob(pattern)):
-            scen = map_path.with_name(map_path.name + ".scen")
-            if scen.is_file():
-                out.append((map_path, scen))
+        for folder in maps_dirs:
+            for map_path in sorted(folder.glob(pattern)):
+                scen = map_path.with_name(map_path.name + ".scen")
+                if scen.is_file() and map_path.name not in seen:
+                    seen.add(map_path.name)
+                    out.append((map_path, scen))
     return out
 
 
@@ -86,14 +88,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--pattern", action="append", help="map file glob (repeatable); default the street maps")
     parser.add_argument("--json", type=Path, default=None, help="write the report here")
     args = parser.parse_args(argv)
-    try:
-        maps_dir = args.maps_dir or resolve_map("Boston_0_256").parent
-    except HmarsError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    pairs = find_maps(maps_dir, tuple(args.pattern or DEFAULT_PATTERNS))
+    # Every folder of the search path (the shipped maps hold only the 256 ones with a .map.scen).
+    maps_dirs = [args.maps_dir] if args.maps_dir else [d for d in search_path() if d.is_dir()]
+    pairs = find_maps(maps_dirs, tuple(args.pattern or DEFAULT_PATTERNS))
     if not pairs:
-        print(f"error: no map with a .map.scen in {maps_dir} (searched {search_path(args.maps_dir)})", file=sys.stderr)
+        print(f"error: no map with a .map.scen in {maps_dirs} (searched {search_path(args.maps_dir)})", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
     rows = [check_map(m, s) for m, s in pairs]
