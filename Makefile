@@ -11,13 +11,14 @@ OUT     ?= out/demo
 
 venv: $(STAMP)
 
-$(STAMP): pyproject.toml
+# pyproject.toml declares ranges; constraints.txt holds the exact versions installed here.
+$(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	# torch first and exactly: the CPU wheel on this disk, not a CUDA build from the index.
 	$(BIN)/pip install -q torch==2.13.0
 	# ray: the tests start a local Ray cluster (train.collector.backend: ray).
-	$(BIN)/pip install -q -e '.[dev,ray]'
+	$(BIN)/pip install -q -c constraints.txt -e '.[dev,ray]'
 	touch $(STAMP)
 
 test: $(STAMP)
