@@ -1,8 +1,7 @@
-# The long run of the benchmarks (docs/BENCHMARKS.md): the default task and team, more teacher
-# data, six DAgger rounds, and 200 MAPPO iterations (80 in the default) with the KL to the clone
-# decaying over 100 and the learning rate annealed to 0. Fields not named here keep the
-# dataclass defaults (configs/default.yaml is not read), which are the embedded default's except
-# env.defuse.mask_idle, named here as configs/default.yaml sets it.
+# The long run (docs/BENCHMARKS.md): the default task and team, more teacher data, six DAgger
+# rounds, and 200 MAPPO iterations with the KL to the clone decaying over 100 and the learning
+# rate annealed to 0. Fields not named here keep the dataclass defaults (configs/default.yaml is
+# not read), so env.defuse.mask_idle is named as configs/default.yaml names it.
 env:
   defuse:
     mask_idle: true
@@ -16,4 +15,4 @@ train:
   ppo:
     iterations: 200
     kl_decay_iterations: 100
-    lr_schedule: linear   # annealed to 0: with a constant rate the run collapsed after iteration 180 (docs/BENCHMARKS.md)
+    lr_schedule: linear   # annealed to 0: a constant rate destabilised the last iterations (CHANGELOG.md)

@@ -9,7 +9,7 @@ import json
 import os
 import time
 from pathlib import Path
-from typing import Any, Callable, Literal, Optional
+from typing import Any, Callable, Optional
 
 from hmars_rl.config import check, fld, from_dict, load_yaml
 from hmars_rl.envs.config import EnvConfig
@@ -31,7 +31,6 @@ class DemoConfig:
 
     batch_size: int = fld(16, "environments simulated side by side")
     steps: int = fld(100, "steps simulated")
-    policy: Literal["random"] = fld("random", "how the agents act (random legal actions)")
     out: str = fld("out/demo", "folder for the pictures and the summary JSON")
 
     def validate(self) -> None:

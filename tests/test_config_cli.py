@@ -12,7 +12,7 @@ import yaml
 
 from hmars_rl.cli import main
 from hmars_rl.config import dump_yaml, field_docs, from_dict, load_yaml, to_dict
-from hmars_rl.envs.config import EnvConfig, GroupConfig
+from hmars_rl.envs.config import GroupConfig
 from hmars_rl.errors import ConfigError
 from hmars_rl.experiment import DEFAULT_CONFIG, ExperimentConfig, load_config
 
@@ -33,12 +33,12 @@ def test_default_yaml_loads_and_round_trips(tmp_path):
 DEFAULT_YAML_OVERRIDES = {"env.defuse.mask_idle"}
 
 
-def test_default_yaml_restates_the_dataclass_defaults_but_its_named_overrides():
-    """The dataclasses hold the defaults; configs/default.yaml (what `make train` runs) spells
-    them out for reading, and a leaf that drifts from them fails here, by name."""
+def test_default_yaml_names_only_its_overrides_of_the_dataclass_defaults():
+    """The dataclasses hold the defaults; configs/default.yaml (what `make train` runs) names only
+    the fields it sets otherwise, and a leaf that restates or drifts from them fails here, by name."""
     written = yaml.safe_load(DEFAULT_CONFIG.read_text())
     defaults = to_dict(ExperimentConfig())
-    differ = []
+    differ, restated = [], []
 
     def walk(node, default, path):
         for k, v in node.items():
@@ -47,8 +47,11 @@ def test_default_yaml_restates_the_dataclass_defaults_but_its_named_overrides():
                 walk(v, default[k], f"{path}{k}.")
             elif v != default[k]:
                 differ.append(f"{path}{k}: default.yaml {v!r}, dataclass {default[k]!r}")
+            else:
+                restated.append(f"{path}{k}")
 
     walk(written, defaults, "")
+    assert restated == [], f"configs/default.yaml restates dataclass defaults: {restated}"
     assert sorted(d.split(":")[0] for d in differ) == sorted(DEFAULT_YAML_OVERRIDES), differ
 
 
