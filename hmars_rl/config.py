@@ -10,6 +10,7 @@ conflict.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import types
 import typing
@@ -24,11 +25,11 @@ T = TypeVar("T")
 
 
 def fld(default: Any, doc: str) -> Any:
-    """A dataclass field with a default (copied when mutable) and a one-line docstring."""
-    if isinstance(default, (list, dict)):
-        return dataclasses.field(default_factory=lambda d=default: type(d)(d), metadata={"doc": doc})
-    if dataclasses.is_dataclass(default):
-        return dataclasses.field(default_factory=lambda d=default: dataclasses.replace(d), metadata={"doc": doc})
+    """A dataclass field with a default and a one-line docstring. A mutable default is deep-copied
+    for every instance: a shallow copy would share its nested sections, so setting
+    ``exp.train.collector.backend`` on one config would change every later default."""
+    if isinstance(default, (list, dict)) or dataclasses.is_dataclass(default):
+        return dataclasses.field(default_factory=lambda d=default: copy.deepcopy(d), metadata={"doc": doc})
     return dataclasses.field(default=default, metadata={"doc": doc})
 
 

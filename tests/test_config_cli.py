@@ -157,3 +157,12 @@ def test_demo_command_writes_pictures(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["simulation"]["env_steps"] == 20 * 16
     assert (out / "partition.png").is_file() and (out / "belief.png").is_file()
+
+
+def test_setting_a_nested_field_of_one_default_config_leaves_the_next_default_alone():
+    first = ExperimentConfig()
+    first.train.collector.num_collectors = 7
+    first.env.defuse.radius = 9.0
+    second = ExperimentConfig()
+    assert second.train.collector.num_collectors != 7 and second.env.defuse.radius != 9.0
+    assert load_config().train.collector.num_collectors != 7
