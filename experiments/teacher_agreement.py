@@ -29,7 +29,6 @@ def rollout(checkpoint: str, n_envs: int, first_map: int, steps: int, seed: int)
     from hmars_rl.envs.factory import build_grid, build_world
     from hmars_rl.envs.view import planner_view
     from hmars_rl.planning import make_planner
-    from hmars_rl.policies.region import masked_logits, pool_by_world
     from hmars_rl.policies.team import agent_regions, region_mask, region_pools
     from hmars_rl.trainers.teacher import _teacher_regions
     from hmars_rl.policies.checkpoint import env_of_checkpoint, load_policy
@@ -55,8 +54,7 @@ def rollout(checkpoint: str, n_envs: int, first_map: int, steps: int, seed: int)
         with torch.no_grad():
             for g in policy.spec.groups:
                 for a in policy.spec.agents(g):
-                    logits = pool_by_world(policy.groups[g].region.pixel_logits(images[:, a]), core.world_of_env, pools)
-                    region[:, a] = masked_logits(logits, rmask).argmax(-1)
+                    region[:, a] = policy.groups[g].region.logits(images[:, a], rmask, pools, core.world_of_env).argmax(-1)
                     cell[:, a] = policy.groups[g].cell(window[:, a], mask[:, a]).argmax(-1)
         phase = torch.tensor([[decisions[b][n].phase for n in core.agent_names] for b in range(n_envs)])
         for k, v in (("goal", goals), ("region", region), ("prev", prev), ("move", moves), ("cell", cell),

@@ -91,9 +91,24 @@ class RegionPolicy(nn.Module):
         x = torch.cat([images, self_distance(images[:, 4])], 1).contiguous(memory_format=torch.channels_last)
         return (self.encoder(x) + self.linear(x)).flatten(1)
 
+    def logits(self, images: torch.Tensor, mask: torch.Tensor, pools: torch.Tensor,
+               world: torch.Tensor | None = None) -> torch.Tensor:
+        """Masked region logits (N, R): the one definition the controller, cloning, MAPPO's loss
+        and the ONNX export all call.
+
+        :param images: (N, C, G, G) float images.
+        :param mask: (N, R) the regions each row may choose (bool or float).
+        :param pools: one map's pooling matrix (R, G*G) for every row, or with ``world`` several
+            maps' (M, R, G*G).
+        :param world: (N,) the map of each row (an index into ``pools``); None: one map.
+        """
+        pixels = self.pixel_logits(images)
+        pooled = pixels @ pools.t() if world is None else pool_by_world(pixels, world, pools)
+        return masked_logits(pooled, mask)
+
     def forward(self, images: torch.Tensor, pool: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Masked region logits (N, R) for images (N, C, G, G), one map's pool (R, G*G), mask (N, R)."""
-        return masked_logits(self.pixel_logits(images) @ pool.t(), mask)
+        return self.logits(images, mask, pool)
 
 
 def pool_by_world(pixel_logits: torch.Tensor, world: torch.Tensor, pools: torch.Tensor) -> torch.Tensor:

@@ -20,7 +20,7 @@ from torch import nn
 from hmars_rl.envs.core import SearchCore
 from hmars_rl.policies.cell import CellPolicy
 from hmars_rl.policies.critic import CentralCritic
-from hmars_rl.policies.region import RegionPolicy, masked_logits, pool_by_world, region_pool_matrix
+from hmars_rl.policies.region import RegionPolicy, region_pool_matrix
 from hmars_rl.policies.config import PolicyConfig
 
 GROUPS = ("drones", "humans")
@@ -203,11 +203,10 @@ class TeamController:
                 if rows.numel() == 0:
                     continue
                 b, a = due_b[rows], due_a[rows]
-                net = self.policy.groups[g].region
-                logits = pool_by_world(net.pixel_logits(images[rows]), core.world_of_env[b], self.pools)
+                logits = self.policy.groups[g].region.logits(images[rows], rmask[b], self.pools, core.world_of_env[b])
                 shared = self.shared_draws and g == "humans"
                 uniform = torch.rand(B, generator=self.generator)[b] if shared else None  # one number per env
-                choice, lp = sample(masked_logits(logits, rmask[b]), self.generator, self.region_temperature, uniform)
+                choice, lp = sample(logits, self.generator, self.region_temperature, uniform)
                 goal[b, a], goal_logp[b, a] = choice, lp
             self.options.start(due, goal)
         window, mask = core.observe_windows()

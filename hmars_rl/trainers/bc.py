@@ -9,7 +9,6 @@ import torch
 import torch.nn.functional as F
 
 from hmars_rl.envs.symmetry import augment_cells, augment_regions, transform_pools
-from hmars_rl.policies.region import masked_logits, pool_by_world
 from hmars_rl.policies.team import TeamPolicy
 
 
@@ -27,9 +26,8 @@ def cell_logits(policy: TeamPolicy, group: str, window: torch.Tensor, mask: torc
 def region_logits(policy: TeamPolicy, group: str, images: torch.Tensor, world: torch.Tensor, n_regions: torch.Tensor,
                   pools: torch.Tensor) -> torch.Tensor:
     """Masked (N, R) region logits for samples of several maps (regions past ``n_regions`` masked)."""
-    logits = pool_by_world(policy.groups[group].region.pixel_logits(images.float()), world, pools)
     valid = torch.arange(pools.shape[1])[None] < n_regions[:, None]
-    return masked_logits(logits, valid)
+    return policy.groups[group].region.logits(images.float(), valid, pools, world)
 
 
 def group_rows(data: dict[str, np.ndarray], prefix: str, agents: list[int]) -> np.ndarray:

@@ -39,7 +39,6 @@ from torchrl.objectives.value.functional import vec_generalized_advantage_estima
 
 from hmars_rl.envs.core import SearchCore
 from hmars_rl.policies.critic import pooled_state
-from hmars_rl.policies.region import masked_logits, pool_by_world
 from hmars_rl.policies.team import TeamPolicy, region_pools
 from hmars_rl.trainers.collectors import Collectors, Rollout
 from hmars_rl.trainers.config import CollectorConfig, PPOConfig
@@ -64,7 +63,7 @@ class _RegionActorNet(nn.Module):
         self.region, self.pools = region, pools
 
     def forward(self, images: torch.Tensor, world: torch.Tensor, rmask: torch.Tensor) -> torch.Tensor:
-        return masked_logits(pool_by_world(self.region.pixel_logits(images.float()), world, self.pools), rmask)
+        return self.region.logits(images.float(), rmask, self.pools, world)
 
 
 class _RegionCriticNet(nn.Module):
