@@ -34,7 +34,7 @@ def main() -> None:
     from hmars_rl.envs.factory import make_worlds
     from hmars_rl.experiment import load_config
     from hmars_rl.policies.team import TeamSpec
-    from hmars_rl.trainers.collectors import Collectors
+    from hmars_rl.trainers.collectors import CollectionJob, make_collector
     from hmars_rl.trainers.config import CollectorConfig
     from hmars_rl.policies.checkpoint import build_policy
 
@@ -45,7 +45,7 @@ def main() -> None:
     worlds = make_worlds(exp.env, exp.train.train_maps)
     core = SearchCore(exp.env, worlds, ppo.envs)
     policy = build_policy(TeamSpec.of(core), exp.train.policy, 0)
-    col = Collectors(CollectorConfig(), exp.env, exp.train.train_maps, policy, core, ppo.rollout_steps, 0)
+    col = make_collector(CollectorConfig(), CollectionJob(exp.env, exp.train.train_maps, ppo.rollout_steps, 0), policy, core)
     try:
         col.collect()  # warm-up: lazy tables
         if args.profile:
@@ -63,7 +63,7 @@ def main() -> None:
             col.collect()
             times.append(time.perf_counter() - t0)
     finally:
-        col.close()
+        col.shutdown()
     print(json.dumps({"package": hmars_rl.__file__, "rollout_s_median": statistics.median(times),
                       "env_steps": ppo.envs * ppo.rollout_steps, "repeats": args.repeats}))
 

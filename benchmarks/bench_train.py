@@ -50,7 +50,7 @@ def parse_layout(text: str) -> tuple[str, int, bool]:
     return backend, int(n), mode == "sync"
 
 
-def count_flops(trainer, iteration: int) -> dict:
+def count_flops(trainer, col, iteration: int) -> dict:
     """GFLOP of one rollout and one update of ``trainer`` (see the module docstring)."""
     from torch.profiler import ProfilerActivity, profile
 
@@ -60,7 +60,7 @@ def count_flops(trainer, iteration: int) -> dict:
         return (sum(e.flops for e in events) + (2 * conv if backward else 0)) / 1e9
 
     with profile(activities=[ProfilerActivity.CPU], with_flops=True) as prof:
-        ro = trainer.collectors.collect()
+        ro = col.collect()
     rollout = gflop(prof, backward=False)  # the rollout runs under no_grad
     with profile(activities=[ProfilerActivity.CPU], with_flops=True) as prof:
         trainer.update(ro, iteration, lambda *a: None)
@@ -115,9 +115,9 @@ def main() -> None:
     from hmars_rl.envs.factory import make_worlds
     from hmars_rl.experiment import load_config
     from hmars_rl.policies.team import TeamSpec
-    from hmars_rl.trainers.collectors import Collectors
+    from hmars_rl.trainers.collectors import CollectionJob, make_collector
     from hmars_rl.trainers.config import CollectorConfig
-    from hmars_rl.trainers.mappo import MAPPOTrainer
+    from hmars_rl.trainers.mappo import MAPPO
     from hmars_rl.policies.checkpoint import build_policy
 
     exp = load_config(args.config)
@@ -136,9 +136,9 @@ def main() -> None:
         backend, n, sync = parse_layout(layout)
         core = SearchCore(exp.env, worlds, ppo.envs)
         policy = build_policy(TeamSpec.of(core), exp.train.policy, 0)
-        col = Collectors(CollectorConfig(backend=backend, num_collectors=n, sync=sync), exp.env, exp.train.train_maps,
-                         policy, core, ppo.rollout_steps, 0)
-        trainer = MAPPOTrainer(policy, core, ppo, 0, col)
+        col = make_collector(CollectorConfig(backend=backend, num_collectors=n, sync=sync),
+                             CollectionJob(exp.env, exp.train.train_maps, ppo.rollout_steps, 0), policy, core)
+        trainer = MAPPO(policy, core, ppo, 0)
         if args.autocast_update:
             trainer.update = bfloat16_update(trainer.update)
         logs: dict = {}
@@ -146,16 +146,20 @@ def main() -> None:
         flops: dict = {}
         try:
             for it in range(args.iterations):
-                out = trainer.iterate(args.from_iteration + it, lambda k, v, i: logs.__setitem__(k, v))
+                t0 = time.perf_counter()
+                ro = col.collect()
+                t1 = time.perf_counter()
+                trainer.update(ro, args.from_iteration + it, lambda k, v, i: logs.__setitem__(k, v))
+                t2 = time.perf_counter()
                 if it == 0:
                     continue
-                sps.append(out["sps"])
-                roll.append(logs["timers/rollout_s"])
-                upd.append(logs["timers/update_s"])
+                sps.append(ro.reward.numel() / (t2 - t0))
+                roll.append(t1 - t0)
+                upd.append(t2 - t1)
             if args.flops and backend == "direct":
-                flops = count_flops(trainer, args.iterations)
+                flops = count_flops(trainer, col, args.iterations)
         finally:
-            col.close()
+            col.shutdown()
         frames = ppo.envs * ppo.rollout_steps
         if flops:
             peak = matmul_gflops()

@@ -38,9 +38,9 @@ def main() -> None:
     from hmars_rl.envs.factory import make_worlds
     from hmars_rl.experiment import load_config
     from hmars_rl.policies.team import TeamSpec
-    from hmars_rl.trainers.collectors import Collectors
+    from hmars_rl.trainers.collectors import CollectionJob, make_collector
     from hmars_rl.trainers.config import CollectorConfig
-    from hmars_rl.trainers.mappo import MAPPOTrainer
+    from hmars_rl.trainers.mappo import MAPPO
     from hmars_rl.policies.checkpoint import build_policy
 
     exp = load_config(args.config)
@@ -52,8 +52,8 @@ def main() -> None:
     worlds = make_worlds(exp.env, exp.train.train_maps)
     core = SearchCore(exp.env, worlds, ppo.envs)
     policy = build_policy(TeamSpec.of(core), exp.train.policy, 0)
-    col = Collectors(CollectorConfig(), exp.env, exp.train.train_maps, policy, core, ppo.rollout_steps, 0)
-    trainer = MAPPOTrainer(policy, core, ppo, 0, col)
+    col = make_collector(CollectorConfig(), CollectionJob(exp.env, exp.train.train_maps, ppo.rollout_steps, 0), policy, core)
+    trainer = MAPPO(policy, core, ppo, 0)
     rollout = col.collect()
     phases = {"kl_on": 1, "kl_off": ppo.kl_decay_iterations + 1}
     trainer.update(rollout, phases["kl_on"], lambda *a: None)  # warm-up: lazy tables, allocator

@@ -115,7 +115,7 @@ def main() -> None:
     cfg.write_text(yaml.safe_dump(exp))
     cmd = [sys.executable, "-m", "hmars_rl.cli", "train", "--config", str(cfg), "--quiet"]
     if args.after_imitation:
-        from hmars_rl.trainers.train import start_from_imitation
+        from hmars_rl.trainers.run import start_from_imitation
 
         start_from_imitation(args.after_imitation, work / "soak", exp)  # this soak's iterations
         (work / "soak" / "imitation.pt").write_bytes(b"")  # marks the phase for the sampler

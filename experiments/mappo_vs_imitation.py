@@ -2,7 +2,7 @@
 
 Each variant resumes the same imitation checkpoint (``RUN/imitation.pt`` of ``hmars train``)
 with its own ``train.ppo`` overrides and trains ``--iterations`` MAPPO iterations through
-``hmars_rl.trainers.train.train``, as ``hmars train --resume`` would. Then the imitation
+``hmars_rl.trainers.trainer.Trainer``, as ``hmars train --resume`` would. Then the imitation
 checkpoint and every variant's final checkpoint play the same held-out episodes (map, mines and
 seed shared), and each variant is compared with imitation pair by pair
 (:func:`hmars_rl.evaluation.evaluate.compare_to_first`). A variant is written
@@ -95,8 +95,8 @@ def run_variant(imitation: str, work: Path, name: str, overrides: dict, iteratio
     from hmars_rl.config import from_dict
     from hmars_rl.experiment import ExperimentConfig
     from hmars_rl.policies.checkpoint import load_checkpoint
-    from hmars_rl.trainers.run import checkpoint_files
-    from hmars_rl.trainers.train import start_from_imitation, train
+    from hmars_rl.trainers.run import checkpoint_files, start_from_imitation
+    from hmars_rl.trainers.trainer import RunOptions, Trainer
 
     cfg = dict(load_checkpoint(imitation)["config"])
     every = eval_every if eval_every > 0 else max(1, iterations)
@@ -110,7 +110,7 @@ def run_variant(imitation: str, work: Path, name: str, overrides: dict, iteratio
     cfg["train"]["eval"] = {**cfg["train"]["eval"], "maps": 0}
     exp = from_dict(ExperimentConfig, cfg)  # validated: a bad override names its field
     start_from_imitation(imitation, work / name, cfg)
-    train(exp, resume=True, progress=True, say=lambda m: None)
+    Trainer(exp, options=RunOptions(resume=True), say=lambda m: None).run()
     kept = {int(load_checkpoint(p)["counters"]["iteration"]): str(p) for p in checkpoint_files(work / name / "checkpoints")}
     return {it: p for it, p in kept.items() if it > 0}, _episode_means(work / name)
 

@@ -20,7 +20,8 @@ from hmars_rl.guidance.config import GuidanceConfig
 from hmars_rl.study.runner import StudyConfig
 from hmars_rl.trainers.collectors import ensure_ray
 from hmars_rl.trainers.config import TrainConfig
-from hmars_rl.trainers.train import train
+from hmars_rl.trainers.callbacks import Callback
+from hmars_rl.trainers.trainer import RunOptions, Trainer
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.yaml"
 
@@ -94,21 +95,31 @@ def _differences(a: Any, b: Any, prefix: str = "") -> list[str]:
     return [] if a == b else [prefix.rstrip(".") or "the config"]
 
 
-def train_and_evaluate(exp, *, resume: bool = False, progress: bool = True, say: Callable[[str], None] = print) -> dict:
+class HeldOutEvaluation(Callback):
+    """At the end of a run that was not interrupted, evaluate its newest checkpoint on
+    ``train.eval.maps`` held-out maps (none: skipped), write ``eval.json`` to the run folder, print
+    the table and add the summary to the run's result as ``eval``."""
+
+    def __init__(self, progress: bool = True, say: Callable[[str], None] = print):
+        self.progress, self.say = progress, say
+
+    def on_end(self, trainer, result):
+        ev = trainer.train.eval
+        if result["interrupted"] or ev.maps == 0:
+            return
+        t0 = time.perf_counter()
+        report = evaluate(trainer.env, result["checkpoint"], n_maps=ev.maps, heldout_seed=ev.heldout_seed,
+                          steps=ev.steps, workers=trainer.train.teacher.workers, progress=self.progress)
+        report["eval_s"] = time.perf_counter() - t0
+        report["checkpoint"] = result["checkpoint"]
+        Path(result["run"], "eval.json").write_text(json.dumps(report, indent=1))
+        self.say(format_table(report["summary"]))
+        result["eval"] = report["summary"]
+
+
+def train_and_evaluate(exp, options: RunOptions = RunOptions(), say: Callable[[str], None] = print) -> dict:
     """``hmars train``: train, then evaluate on the held-out maps and print the table."""
-    result = train(exp, resume=resume, progress=progress, say=say)
-    if result["interrupted"] or exp.train.eval.maps == 0:
-        return result
-    ev = exp.train.eval
-    t0 = time.perf_counter()
-    report = evaluate(exp.env, result["checkpoint"], n_maps=ev.maps, heldout_seed=ev.heldout_seed, steps=ev.steps,
-                      workers=exp.train.teacher.workers, progress=progress)
-    report["eval_s"] = time.perf_counter() - t0
-    report["checkpoint"] = result["checkpoint"]
-    Path(result["run"], "eval.json").write_text(json.dumps(report, indent=1))
-    say(format_table(report["summary"]))
-    result["eval"] = report["summary"]
-    return result
+    return Trainer(exp, callbacks=[HeldOutEvaluation(options.progress, say)], options=options, say=say).run()
 
 
 def seed_run(exp, seed: int):
@@ -120,15 +131,14 @@ def seed_run(exp, seed: int):
     return out
 
 
-def _train_in_ray_task(exp, resume: bool) -> dict:
+def _train_in_ray_task(exp, options: RunOptions) -> dict:
     """One seed's whole training as a Ray task: the learner and its collector in the task's process."""
     t0 = time.time()
-    result = train(exp, resume=resume, progress=False, say=lambda m: None)
+    result = Trainer(exp, options=dataclasses.replace(options, progress=False), say=lambda m: None).run()
     return result | {"pid": os.getpid(), "started": t0, "ended": time.time()}
 
 
-def train_seeds(exp, seeds: list[int], *, resume: bool = False, progress: bool = True,
-                say: Callable[[str], None] = print) -> dict:
+def train_seeds(exp, seeds: list[int], options: RunOptions = RunOptions(), say: Callable[[str], None] = print) -> dict:
     """``hmars train --seeds 0,1,2``: one run per seed, then one evaluation of every final
     checkpoint on the same held-out maps, aggregated across seeds (mean and 95% CI over seeds).
 
@@ -147,20 +157,21 @@ def train_seeds(exp, seeds: list[int], *, resume: bool = False, progress: bool =
             r.train.collector = dataclasses.replace(r.train.collector, backend="direct", num_collectors=1, sync=True)
         task = ray.remote(num_cpus=exp.train.threads)(_train_in_ray_task)
         say(f"training {len(seeds)} seeds as Ray tasks")
-        results = ray.get([task.remote(r, resume) for r in runs])
+        results = ray.get([task.remote(r, options) for r in runs])
     else:
         results = []
         for r in runs:
             say(f"seed {r.train.seed}: runs/{r.train.name}")
-            results.append(train(r, resume=resume, progress=progress, say=say))
+            results.append(Trainer(r, options=options, say=say).run())
     out: dict[str, Any] = {"seeds": seeds, "runs": [r["run"] for r in results],
                            "checkpoints": [r["checkpoint"] for r in results],
-                           "tasks": [{k: r[k] for k in ("pid", "started", "ended")} for r in results if "pid" in r]}
+                           "tasks": [{k: r[k] for k in ("pid", "started", "ended")} for r in results if "pid" in r],
+                           "exit_code": max(r["exit_code"] for r in results)}
     if exp.train.eval.maps == 0 or any(r["interrupted"] for r in results):
         return out
     ev = exp.train.eval
     report = evaluate(exp.env, out["checkpoints"], n_maps=ev.maps, heldout_seed=ev.heldout_seed, steps=ev.steps,
-                      workers=exp.train.teacher.workers, progress=progress)
+                      workers=exp.train.teacher.workers, progress=options.progress)
     path = Path(exp.train.runs_dir) / f"{exp.train.name}_seeds.json"
     path.write_text(json.dumps({k: v for k, v in report.items() if k != "episodes"} | {"seeds": seeds}, indent=1))
     say(format_table(report["summary"]))

@@ -15,13 +15,13 @@ from hmars_rl.errors import CheckpointError, ConfigError
 from hmars_rl.experiment import ExperimentConfig
 from hmars_rl.policies.team import TeamSpec
 from hmars_rl.policies.checkpoint import load_checkpoint
-from hmars_rl.trainers.collectors import Collectors, import_ray, weights_digest
+from hmars_rl.trainers.collectors import CollectionJob, import_ray, make_collector, weights_digest
 from hmars_rl.trainers.config import CollectorConfig
-from hmars_rl.trainers.mappo import MAPPOTrainer
+from hmars_rl.trainers.mappo import MAPPO
+from hmars_rl.trainers.trainer import RunOptions
 from hmars_rl.policies.checkpoint import build_policy
-from hmars_rl.trainers.train import train
 
-from .test_trainers import tiny
+from .test_trainers import StopAfter, tiny, train
 
 
 def with_collector(exp: ExperimentConfig, **collector) -> ExperimentConfig:
@@ -41,8 +41,8 @@ def assert_same_params(a: dict, b: dict) -> None:
         assert torch.equal(a[k], b[k]), k
 
 
-def quiet(exp, **kw):
-    return train(exp, progress=False, say=lambda m: None, **kw)
+def quiet(exp, *callbacks, **kw):
+    return train(exp, *callbacks, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +59,7 @@ def test_async_process_run_resumes_with_the_same_numbers(tmp_path_factory):
     exp = with_collector(tiny(tmp_path_factory.mktemp("straight")), backend="process", num_collectors=2, sync=False)
     straight = quiet(exp)
     exp2 = with_collector(tiny(tmp_path_factory.mktemp("resumed")), backend="process", num_collectors=2, sync=False)
-    first = quiet(exp2, stop_after=2)
+    first = quiet(exp2, StopAfter(2))
     assert load_checkpoint(first["checkpoint"])["counters"]["iteration"] == 2
     resumed = quiet(exp2, resume=True)
     assert_same_params(params_of(straight), params_of(resumed))
@@ -82,8 +82,9 @@ def make_trainer(exp, collectors_cfg: CollectorConfig):
     env = exp.env
     core = SearchCore(env, make_worlds(env, exp.train.train_maps), exp.train.ppo.envs)
     policy = build_policy(TeamSpec.of(core), exp.train.policy, 0)
-    col = Collectors(collectors_cfg, env, exp.train.train_maps, policy, core, exp.train.ppo.rollout_steps, 0)
-    return MAPPOTrainer(policy, core, exp.train.ppo, 0, col), col
+    col = make_collector(collectors_cfg, CollectionJob(env, exp.train.train_maps, exp.train.ppo.rollout_steps, 0),
+                         policy, core)
+    return MAPPO(policy, core, exp.train.ppo, 0), col
 
 
 @pytest.mark.parametrize("sync", [True, False])
@@ -95,16 +96,17 @@ def test_ray_collectors_on_a_local_cluster_get_the_learners_weights(local_ray, t
         pushed = []
         for it in range(3):
             pushed.append(weights_digest(trainer.policy))
-            out = trainer.iterate(it, lambda *a: None)
+            ro = col.collect()
+            trainer.update(ro, it, lambda *a: None)
             # Frames came from both workers, half of the environments each.
-            assert out["worker"].tolist() == [0, 0, 1, 1]
-            assert out["frames"] == 4 * exp.train.ppo.rollout_steps
+            assert ro.worker.tolist() == [0, 0, 1, 1]
+            assert ro.reward.numel() == 4 * exp.train.ppo.rollout_steps
             # Sync: the weights the learner had before this collection; async: those of one update earlier.
             want = pushed[-1] if sync else pushed[max(0, it - 1)]
-            assert out["weights"] == [want, want], it
+            assert ro.weights == [want, want], it
         assert pushed[0] != pushed[-1]  # the learner did update, so the check above can fail
     finally:
-        col.close()
+        col.shutdown()
 
 
 def test_ray_and_process_collectors_give_the_same_training(local_ray, tmp_path_factory):
@@ -145,7 +147,7 @@ def sweep(tmp_path_factory):
     from hmars_rl.experiment import train_seeds
 
     folder = tmp_path_factory.mktemp("sweep")
-    return folder, train_seeds(sweep_config(folder), [0, 1], progress=False, say=lambda m: None)
+    return folder, train_seeds(sweep_config(folder), [0, 1], RunOptions(progress=False), say=lambda m: None)
 
 
 def test_seed_sweep_trains_each_seed_and_aggregates_across_seeds(sweep):
@@ -169,7 +171,7 @@ def test_seed_sweep_on_ray_runs_seeds_as_parallel_tasks(local_ray, tmp_path):
 
     exp = sweep_config(tmp_path, backend="ray", num_collectors=1)
     exp.train.eval.maps = 0
-    out = train_seeds(exp, [3, 4], progress=False, say=lambda m: None)
+    out = train_seeds(exp, [3, 4], RunOptions(progress=False), say=lambda m: None)
     t3, t4 = out["tasks"]
     assert t3["pid"] != t4["pid"]
     assert t3["started"] < t4["ended"] and t4["started"] < t3["ended"]  # they overlapped in time

@@ -10,7 +10,9 @@ import torch
 from hmars_rl.envs.core import SearchCore
 from hmars_rl.envs.factory import make_worlds
 from hmars_rl.policies.team import TeamSpec
-from hmars_rl.trainers.mappo import MAPPOTrainer
+from hmars_rl.trainers.collectors import CollectionJob, DirectCollector
+from hmars_rl.trainers.config import CollectorConfig
+from hmars_rl.trainers.mappo import MAPPO
 from hmars_rl.policies.checkpoint import build_policy
 
 from .test_trainers import tiny
@@ -22,7 +24,10 @@ def make_trainer(**ppo):
                critic_warmup_iterations=1, **ppo)
     core = SearchCore(exp.env, make_worlds(exp.env, 1), exp.train.ppo.envs)
     policy = build_policy(TeamSpec.of(core), exp.train.policy, 0)
-    return MAPPOTrainer(policy, core, exp.train.ppo, seed=0)
+    collector = DirectCollector(CollectorConfig(), CollectionJob(exp.env, 1, exp.train.ppo.rollout_steps, 0), policy, core)
+    trainer = MAPPO(policy, core, exp.train.ppo, seed=0)
+    trainer.collect = collector.collect  # the tests' rollouts, on the learner's own simulator
+    return trainer
 
 
 def log_probs(trainer, group: str, level: str, td) -> torch.Tensor:
@@ -35,7 +40,7 @@ def log_probs(trainer, group: str, level: str, td) -> torch.Tensor:
 @pytest.mark.parametrize("level", ["cell", "region"])
 def test_an_update_raises_the_log_probability_of_advantaged_actions(level):
     trainer = make_trainer()
-    ro = trainer.collectors.collect()
+    ro = trainer.collect()
     batches = {g: trainer._cell_batch(ro, g) if level == "cell" else trainer._region_batch(ro, g)
                for g in trainer.policy.spec.groups}
     before = {g: log_probs(trainer, g, level, td) for g, td in batches.items() if td is not None}
@@ -51,7 +56,7 @@ def test_an_update_raises_the_log_probability_of_advantaged_actions(level):
 
 def test_the_critic_warm_up_leaves_the_actors_unchanged():
     trainer = make_trainer()
-    ro = trainer.collectors.collect()
+    ro = trainer.collect()
     actors = {k: v.clone() for k, v in trainer.policy.state_dict().items() if "critic" not in k}
     critics = {k: v.clone() for k, v in trainer.policy.state_dict().items() if "critic" in k}
     trainer.update(ro, iteration=0, log=lambda *a: None)
@@ -63,7 +68,7 @@ def test_the_critic_warm_up_leaves_the_actors_unchanged():
 @pytest.mark.parametrize("level", ["cell", "region"])
 def test_the_loss_is_the_clipped_surrogate_on_standardised_advantages(level):
     trainer = make_trainer()
-    ro = trainer.collectors.collect()
+    ro = trainer.collect()
     with torch.no_grad():  # move the policy off the behaviour one, so ratios differ from 1
         gen = torch.Generator().manual_seed(1)
         for p in trainer.policy.parameters():
@@ -98,7 +103,7 @@ def test_the_kl_term_reads_the_losss_own_logits(level):
         gen = torch.Generator().manual_seed(3)
         for p in trainer.teacher.parameters():
             p.add_(0.05 * torch.randn(p.shape, generator=gen))
-    ro = trainer.collectors.collect()
+    ro = trainer.collect()
     g = "drones"
     td = trainer._cell_batch(ro, g) if level == "cell" else trainer._region_batch(ro, g)
     td = trainer._with_teacher_logits(g, level, td)
@@ -121,7 +126,7 @@ def test_the_kl_term_reads_the_losss_own_logits(level):
 
 def test_a_linear_learning_rate_anneals_from_the_iteration_counter():
     trainer = make_trainer(lr_schedule="linear", iterations=10, lr=1e-3)
-    ro = trainer.collectors.collect()
+    ro = trainer.collect()
     logged = {}
     for iteration in (0, 4, 9):
         trainer.update(ro, iteration=iteration, log=lambda k, v, i: logged.__setitem__((k, i), v))
@@ -142,7 +147,7 @@ def test_once_the_kls_weight_is_0_the_teacher_reads_one_minibatch_and_moves_noth
         gen = torch.Generator().manual_seed(5)
         for p in trainers[1].teacher.parameters():
             p.add_(0.2 * torch.randn(p.shape, generator=gen))
-    ro = trainers[0].collectors.collect()
+    ro = trainers[0].collect()
     rows: dict[str, int] = {}
     for g in trainers[0].policy.spec.groups:
         trainers[0].teacher.groups[g].cell.register_forward_pre_hook(

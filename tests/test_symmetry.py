@@ -193,7 +193,7 @@ def test_cloning_with_the_symmetries_makes_both_levels_nearly_equivariant():
         for init in (0, 1):
             torch.manual_seed(init)
             policy = TeamPolicy(learner["spec"], learner["cfg"])
-            bc.clone(policy, data, pools, epochs=20, batch_size=32, lr=1e-3, seed=0, augment=augment)
+            bc.clone(policy, data, pools, bc.CloneSettings(epochs=20, batch_size=32, lr=1e-3, seed=0, augment=augment))
             per_init.append(equivariance_gaps(policy, data, core, pools))
         gaps[augment] = tuple(map(sum, zip(*per_init)))
     (cell, region), (cell_aug, region_aug) = gaps[()], gaps[("cell", "region")]

@@ -65,15 +65,15 @@ def test_a_fractional_epoch_visits_that_share_of_each_levels_rows():
     pools = region_pools(core)
     for fraction in (1.0, 0.25):
         seen.update(cell=0, region=0)
-        bc.clone(policy, data, pools, epochs=2, batch_size=8, lr=1e-3, seed=0, epoch_fraction=fraction)
+        bc.clone(policy, data, pools, bc.CloneSettings(epochs=2, batch_size=8, lr=1e-3, seed=0, epoch_fraction=fraction))
         want = {lvl: 2 * sum(max(1, round(fraction * int(np.isin(data[f"{lvl}_agent"], policy.spec.agents(g)).sum())))
                              for g in policy.spec.groups) for lvl in seen}
         assert seen == want, fraction
     assert want["cell"] < len(data["cell_action"]) * 2  # the quarter epoch did visit fewer rows
     with pytest.raises(ValueError, match="epoch_fraction: must lie in .*got 0.0"):
-        bc.clone(policy, data, pools, epochs=1, batch_size=8, lr=1e-3, seed=0, epoch_fraction=0.0)
+        bc.clone(policy, data, pools, bc.CloneSettings(epochs=1, batch_size=8, lr=1e-3, seed=0, epoch_fraction=0.0))
     with pytest.raises(ValueError, match="augment: levels are 'cell' and 'region', got \\('cells',\\)"):
-        bc.clone(policy, data, pools, epochs=1, batch_size=8, lr=1e-3, seed=0, augment=("cells",))
+        bc.clone(policy, data, pools, bc.CloneSettings(epochs=1, batch_size=8, lr=1e-3, seed=0, augment=("cells",)))
 
 
 def test_the_teachers_masked_waiting_defuse_is_labelled_as_the_stay_the_simulator_executes():

@@ -11,9 +11,10 @@ from hmars_rl.config import from_dict
 from hmars_rl.errors import CheckpointError, ConfigError
 from hmars_rl.experiment import ExperimentConfig
 from hmars_rl.policies.checkpoint import load_checkpoint, save_checkpoint
-from hmars_rl.trainers.run import checkpoint_files, latest_good
+from hmars_rl.trainers.run import checkpoint_files, latest_good, start_from_imitation
 from hmars_rl.policies.checkpoint import load_policy
-from hmars_rl.trainers.train import train
+from hmars_rl.trainers.callbacks import Callback, StopAfter
+from hmars_rl.trainers.trainer import RunOptions, Trainer
 
 
 def tiny(runs_dir, name="t", **ppo) -> ExperimentConfig:
@@ -26,6 +27,11 @@ def tiny(runs_dir, name="t", **ppo) -> ExperimentConfig:
     })
 
 
+def train(exp, *callbacks, **options):
+    """A quiet run of ``exp`` with ``callbacks`` after the trainer's own; ``options``: of :class:`RunOptions`."""
+    return Trainer(exp, callbacks=callbacks, options=RunOptions(progress=False, **options), say=lambda m: None).run()
+
+
 def final_state(result):
     payload = load_checkpoint(result["checkpoint"])
     return payload["policy"], {k: v for k, v in payload["counters"].items() if k != "wall_s"}
@@ -33,14 +39,14 @@ def final_state(result):
 
 @pytest.fixture(scope="module")
 def straight(tmp_path_factory):
-    return train(tiny(tmp_path_factory.mktemp("a")), progress=False, say=lambda m: None)
+    return train(tiny(tmp_path_factory.mktemp("a")))
 
 
 def test_resume_continues_with_the_same_counters_and_numbers(straight, tmp_path):
     exp = tiny(tmp_path)
-    first = train(exp, progress=False, say=lambda m: None, stop_after=2)
+    first = train(exp, StopAfter(2))
     assert load_checkpoint(first["checkpoint"])["counters"]["iteration"] == 2
-    resumed = train(exp, resume=True, progress=False, say=lambda m: None)
+    resumed = train(exp, resume=True)
     want_params, want_counters = final_state(straight)
     got_params, got_counters = final_state(resumed)
     assert got_counters == want_counters and got_counters["iteration"] == 4
@@ -51,10 +57,10 @@ def test_resume_continues_with_the_same_counters_and_numbers(straight, tmp_path)
 
 def test_resume_continues_an_annealed_learning_rate(straight, tmp_path):
     exp = tiny(tmp_path / "straight", lr_schedule="linear")
-    straight_run = train(exp, progress=False, say=lambda m: None)
+    straight_run = train(exp)
     split = tiny(tmp_path / "split", lr_schedule="linear")
-    train(split, progress=False, say=lambda m: None, stop_after=2)
-    resumed = train(split, resume=True, progress=False, say=lambda m: None)
+    train(split, StopAfter(2))
+    resumed = train(split, resume=True)
     want_params, want_counters = final_state(straight_run)
     got_params, got_counters = final_state(resumed)
     assert got_counters == want_counters
@@ -100,7 +106,6 @@ def test_checkpoint_observing_other_image_channels_is_refused_naming_both_layout
     from hmars_rl.config import to_dict
     from hmars_rl.envs.core import SearchCore
     from hmars_rl.policies.checkpoint import FIRST_IMAGE_LAYOUT
-    from hmars_rl.trainers.train import start_from_imitation
 
     payload = load_checkpoint(straight["checkpoint"])
     del payload["spec"]["image_layout"]  # what a checkpoint of the earlier version says
@@ -134,12 +139,11 @@ def test_checkpoint_of_the_six_channel_window_is_refused_naming_both_layouts(str
 def test_mappo_starts_from_an_imitation_checkpoint_in_a_new_run(straight, tmp_path):
 
     from hmars_rl.config import to_dict
-    from hmars_rl.trainers.train import start_from_imitation
 
     exp = tiny(tmp_path, name="b")
     imitation = Path(straight["run"]) / "imitation.pt"
     start_from_imitation(imitation, tmp_path / "b", to_dict(exp))
-    result = train(exp, resume=True, progress=False, say=lambda m: None)
+    result = train(exp, resume=True)
     counters = load_checkpoint(result["checkpoint"])["counters"]
     assert counters["iteration"] == exp.train.ppo.iterations
     assert counters["teacher_samples"] == load_checkpoint(imitation)["counters"]["teacher_samples"]  # no new imitation
@@ -159,12 +163,16 @@ def test_truncated_or_corrupt_checkpoints_are_refused_and_skipped(tmp_path):
     good = save_checkpoint(tmp_path / "ckpt_1.pt", {"x": torch.ones(3)})
     bad = save_checkpoint(tmp_path / "ckpt_2.pt", {"x": torch.ones(3)})
     data = bad.read_bytes()
-    bad.write_bytes(data[: len(data) // 2])
+    altered = bytearray(data)
+    altered[len(data) // 2] ^= 1
+    bad.write_bytes(bytes(altered))
     with pytest.raises(CheckpointError, match="checksum mismatch"):
         load_checkpoint(bad)
-    bad.with_name(bad.name + ".sha256").unlink()
-    with pytest.raises(CheckpointError, match="truncated"):
+    bad.write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="no digest inside the file.*truncated"):
         load_checkpoint(bad)
+    with pytest.raises(CheckpointError, match="cannot be read.*truncated"):
+        load_checkpoint(bad, verify=False)
     warnings = []
     path, payload = latest_good(tmp_path, warn=warnings.append)
     assert path == good and torch.equal(payload["x"], torch.ones(3)) and len(warnings) == 1
@@ -183,10 +191,10 @@ def test_checkpoint_of_another_format_is_refused(tmp_path):
 
 def test_resume_with_another_env_config_is_refused(straight, tmp_path):
     exp = tiny(tmp_path)
-    train(exp, progress=False, say=lambda m: None, stop_after=1)
+    train(exp, StopAfter(1))
     exp.env.targets.n_targets = 3
     with pytest.raises(CheckpointError, match="another 'env' config"):
-        train(exp, resume=True, progress=False, say=lambda m: None)
+        train(exp, resume=True)
 
 
 def test_inconsistent_batch_sizes_name_both_values():
@@ -202,3 +210,128 @@ def test_shipped_copy_keeps_the_team_and_drops_the_trainer(straight, tmp_path):
     assert "trainer" not in payload and "trainer" in load_checkpoint(straight["checkpoint"])
     for k, v in load_policy(path).state_dict().items():
         assert torch.equal(v, payload["policy"][k])
+
+
+def test_the_digest_is_inside_the_file_and_torch_load_still_reads_it(tmp_path):
+    path = save_checkpoint(tmp_path / "a.pt", {"policy": {"w": torch.ones(2)}})
+    assert not path.with_name("a.pt.sha256").exists()
+    assert torch.equal(torch.load(path, weights_only=True)["policy"]["w"], torch.ones(2))
+    copied = tmp_path / "elsewhere" / "a.pt"
+    copied.parent.mkdir()
+    copied.write_bytes(path.read_bytes())  # copied alone: the check travels with it
+    assert torch.equal(load_checkpoint(copied)["policy"]["w"], torch.ones(2))
+
+
+def test_the_shipped_checkpoint_of_the_earlier_layout_loads_with_its_sha256_and_not_without(tmp_path):
+    shipped = Path(__file__).resolve().parents[1] / "checkpoints" / "default.pt"
+    want = load_checkpoint(shipped)["policy"]
+    alone = tmp_path / "default.pt"
+    alone.write_bytes(shipped.read_bytes())
+    with pytest.raises(CheckpointError, match="no digest inside the file and no default.pt.sha256"):
+        load_checkpoint(alone)
+    got = load_checkpoint(alone, verify=False)["policy"]
+    assert all(torch.equal(want[k], got[k]) for k in want)
+    alone.with_name("default.pt.sha256").write_text("0" * 64)
+    with pytest.raises(CheckpointError, match="checksum mismatch"):
+        load_checkpoint(alone)
+
+
+def test_non_finite_parameters_are_refused_on_save_and_on_load(straight, tmp_path, capsys):
+    from hmars_rl.cli import main
+    from hmars_rl.policies.checkpoint import _with_digest
+    import io
+
+    payload = load_checkpoint(straight["checkpoint"])
+    key = next(iter(payload["policy"]))
+    payload["policy"][key] = payload["policy"][key].clone().fill_(float("nan"))
+    with pytest.raises(CheckpointError, match=f"non-finite parameters .*{key}.*diverged"):
+        save_checkpoint(tmp_path / "nan.pt", payload)
+    assert not (tmp_path / "nan.pt").exists()
+    buf = io.BytesIO()
+    torch.save(payload, buf)  # written by other code: a valid digest, diverged weights
+    (tmp_path / "nan.pt").write_bytes(_with_digest(buf.getvalue()))
+    assert main(["eval", str(tmp_path / "nan.pt"), "--episodes", "1", "--quiet"]) == 2
+    assert "non-finite parameters" in capsys.readouterr().err
+
+
+class Recorder(Callback):
+    """Every hook's call with the counters it saw."""
+
+    def __init__(self):
+        self.calls = []
+
+    def _note(self, trainer, hook, *extra):
+        c = trainer.counters
+        self.calls.append((hook, c["phase"], c["iteration"], c["frames"], *extra))
+
+    def on_start(self, trainer):
+        self._note(trainer, "start")
+
+    def on_phase_start(self, trainer, phase):
+        self._note(trainer, "phase_start", phase)
+
+    def on_epoch_end(self, trainer, epoch):
+        self._note(trainer, "epoch", epoch)
+
+    def on_rollout(self, trainer, rollout):
+        self._note(trainer, "rollout", rollout.reward.numel())
+
+    def on_iteration_end(self, trainer, info):
+        self._note(trainer, "iteration_end", info["frames"])
+
+    def on_checkpoint(self, trainer, path):
+        self._note(trainer, "checkpoint")
+
+    def on_phase_end(self, trainer, phase):
+        self._note(trainer, "phase_end", phase)
+
+    def on_end(self, trainer, result):
+        self._note(trainer, "end", result["counters"]["iteration"])
+
+    def close(self, trainer):
+        self._note(trainer, "close")
+
+
+def test_a_user_callbacks_hooks_are_called_in_order_with_the_counters(tmp_path):
+    exp = tiny(tmp_path, iterations=3)  # checkpoint_every 2: at iteration 2 and the last, 3
+    exp.train.teacher.dagger_rounds, exp.train.teacher.dagger_epochs = 1, 1
+    rec = Recorder()
+    train(exp, rec)
+    f = exp.train.ppo.envs * exp.train.ppo.rollout_steps  # frames per iteration
+    assert rec.calls == [
+        ("start", "start", 0, 0),
+        ("phase_start", "start", 0, 0, "imitation"),
+        ("epoch", "start", 0, 0, 0),  # bc_epochs 1, then the DAgger round's epoch
+        ("epoch", "start", 0, 0, 1),
+        ("checkpoint", "imitation", 0, 0),  # the trainer's own callbacks run first
+        ("phase_end", "imitation", 0, 0, "imitation"),
+        ("phase_start", "mappo", 0, 0, "mappo"),
+        ("rollout", "mappo", 0, 0, f), ("iteration_end", "mappo", 1, f, f),
+        ("rollout", "mappo", 1, f, f), ("checkpoint", "mappo", 2, 2 * f), ("iteration_end", "mappo", 2, 2 * f, f),
+        ("rollout", "mappo", 2, 2 * f, f), ("checkpoint", "mappo", 3, 3 * f), ("iteration_end", "mappo", 3, 3 * f, f),
+        ("phase_end", "mappo", 3, 3 * f, "mappo"),
+        ("end", "mappo", 3, 3 * f, 3),
+        ("close", "mappo", 3, 3 * f),
+    ]
+    # Resumed with nothing left to do: no imitation, no iteration, the same counters.
+    again = Recorder()
+    train(exp, again, resume=True)
+    assert [c[0] for c in again.calls] == ["start", "phase_start", "phase_end", "end", "close"]
+    assert again.calls[0][1:] == ("mappo", 3, 3 * f)
+
+
+def test_a_callback_can_stop_the_run_and_the_algorithm_is_a_part(tmp_path):
+    from hmars_rl.trainers.mappo import MAPPO
+
+    updates = []
+
+    class Counting(MAPPO):
+        def update(self, ro, iteration, log):
+            updates.append(iteration)
+            super().update(ro, iteration, log)
+
+    exp = tiny(tmp_path)
+    out = Trainer(exp, callbacks=[StopAfter(1)], options=RunOptions(progress=False), say=lambda m: None,
+                  algorithm=Counting).run()
+    assert updates == [0] and out["counters"]["iteration"] == 1 and not out["interrupted"] and out["exit_code"] == 0
+    assert load_checkpoint(out["checkpoint"])["counters"]["iteration"] == 1  # stopped early: checkpointed there

@@ -32,6 +32,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except HmarsError as exc:
         print(f"hmars: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("hmars: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:  # Ctrl-C, or a training run's SIGINT / SIGTERM before its first checkpoint
+        print(f"hmars: interrupted{f': {exc}' if str(exc) else ''}", file=sys.stderr)
+        return getattr(exc, "exit_code", 130)

@@ -21,6 +21,7 @@ def run(args: argparse.Namespace) -> int:
     from hmars_rl.config import from_dict, to_dict
     from hmars_rl.experiment import ExperimentConfig, load_config
     from hmars_rl.experiment import train_and_evaluate, train_seeds
+    from hmars_rl.trainers.trainer import RunOptions
 
     exp = load_config(args.config)
     if args.name:
@@ -34,12 +35,13 @@ def run(args: argparse.Namespace) -> int:
     if args.collectors is not None:
         exp.train.collector.num_collectors = args.collectors
     exp = from_dict(ExperimentConfig, to_dict(exp))  # the overrides are validated like the file
+    options = RunOptions(resume=args.resume, overwrite=args.overwrite, verify=not args.no_verify, progress=not args.quiet)
     if args.seeds is not None:
-        result = train_seeds(exp, args.seeds, resume=args.resume, progress=not args.quiet)
+        result = train_seeds(exp, args.seeds, options)
     else:
-        result = train_and_evaluate(exp, resume=args.resume, progress=not args.quiet)
+        result = train_and_evaluate(exp, options)
     write_json(args.json, result)
-    return 0
+    return result["exit_code"]  # 130 after SIGINT, 143 after SIGTERM (checkpointed: --resume continues)
 
 
 def add_parser(sub) -> None:
@@ -48,6 +50,10 @@ def add_parser(sub) -> None:
     p.add_argument("--iterations", type=int, default=None, help="MAPPO iterations (default: train.ppo.iterations)")
     p.add_argument("--eval-maps", type=int, default=None, help="held-out maps of the final evaluation")
     p.add_argument("--resume", action="store_true", help="continue runs/<name>/ from its newest readable checkpoint")
+    p.add_argument("--overwrite", action="store_true",
+                   help="start runs/<name>/ afresh, deleting what it holds (a new run into a used folder is refused)")
+    p.add_argument("--no-verify", action="store_true",
+                   help="with --resume: accept a checkpoint without a valid digest (e.g. copied without its .sha256)")
     p.add_argument("--seeds", type=seed_list, default=None, metavar="0,1,2",
                    help="one run per seed (runs/<name>_seed<k>/; in parallel on Ray), evaluated across seeds")
     p.add_argument("--backend", choices=["direct", "process", "ray"], default=None,

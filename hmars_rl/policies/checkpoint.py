@@ -1,20 +1,30 @@
-"""Team checkpoints: the file format, written atomically, checksummed, loaded with ``weights_only=True``.
+"""Team checkpoints: the file format, written atomically, with its digest inside, loaded with ``weights_only=True``.
 
 A checkpoint is one ``torch.save`` file of plain containers: state dicts (networks, optimiser,
 simulator, random generators), counters, the config as a dict, the team spec as a dict and
 the versions of the format, the package and torch. Writing goes to a temporary file in the
 same folder, is flushed and fsynced, then renamed over the target (``os.replace`` is atomic),
-so a crash leaves the previous checkpoint intact. A SHA-256 of the bytes is written beside it
-(``<file>.sha256``); loading checks it, so a truncated or altered file is reported as such.
+so a crash leaves the previous checkpoint intact.
+
+**The digest travels with the file.** ``torch.save`` writes a zip archive; its end record
+may carry a comment, which readers (``torch.load``, ``zipfile``) skip. The comment is
+``hmars_rl sha256 <hex>``, the SHA-256 of every byte before it, so a copied file carries its
+own check and ``torch.load`` still reads it as it is. Loading refuses a file whose digest is
+missing or wrong (truncated, altered, or not written by this code) unless ``verify=False``
+(``--no-verify``). Files of the earlier layout (the digest in ``<file>.sha256`` beside it, like
+the shipped ``checkpoints/default.pt``) load when that file is there and matches.
+
+Non-finite parameters (a diverged run) are refused on save and on load.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import io
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Optional
 
 import torch
 
@@ -47,34 +57,77 @@ def _fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
+#: The zip comment holding a checkpoint's digest: this prefix, then 64 hex digits.
+DIGEST_PREFIX = b"hmars_rl sha256 "
+_DIGEST_LEN = len(DIGEST_PREFIX) + 64
+_END_RECORD = b"PK\x05\x06"  # the zip end-of-central-directory record, 22 bytes with an empty comment
+
+
+def _with_digest(data: bytes) -> bytes:
+    """``torch.save`` bytes ``data`` with their digest as the archive's comment."""
+    if data[-22:-18] != _END_RECORD or data[-2:] != b"\x00\x00":
+        raise CheckpointError("torch.save wrote no plain zip end record: cannot put the digest inside the file")
+    body = data[:-2] + _DIGEST_LEN.to_bytes(2, "little")
+    return body + DIGEST_PREFIX + hashlib.sha256(body).hexdigest().encode()
+
+
+def _check_digest(path: Path, data: bytes) -> None:
+    """:class:`CheckpointError` unless ``data`` (the bytes of ``path``) carry a matching digest,
+    inside (this format) or in ``<path>.sha256`` beside it (the earlier one)."""
+    tail = data[-_DIGEST_LEN:]
+    if tail.startswith(DIGEST_PREFIX):
+        body, want = data[:-_DIGEST_LEN], tail[len(DIGEST_PREFIX):].decode("ascii", "replace")
+    else:
+        beside = path.with_name(path.name + ".sha256")
+        if not beside.is_file():
+            raise CheckpointError(f"{path}: no digest inside the file and no {beside.name} beside it: truncated, "
+                                  "altered or not an hmars_rl checkpoint; load it unchecked with --no-verify "
+                                  "(verify=False) only if you trust it")
+        body, want = data, beside.read_text().strip()
+    if hashlib.sha256(body).hexdigest() != want:
+        raise CheckpointError(f"{path}: checksum mismatch ({len(data)} bytes): truncated or corrupt")
+
+
+def _check_finite(path: Path, payload: dict[str, Any]) -> None:
+    """:class:`CheckpointError` naming the first parameters that hold NaN or infinity."""
+    bad = [k for k, v in (payload.get("policy") or {}).items()
+           if torch.is_tensor(v) and v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if bad:
+        raise CheckpointError(f"{path}: non-finite parameters (NaN or inf) in {', '.join(bad[:3])}"
+                              f"{f' and {len(bad) - 3} more' if len(bad) > 3 else ''}: the run diverged")
+
+
 def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
-    """Write ``payload`` (plus versions) to ``path`` atomically, with its checksum beside it."""
+    """Write ``payload`` (plus versions) to ``path`` atomically, its digest inside."""
     path = Path(path)
+    _check_finite(path, payload)
     path.parent.mkdir(parents=True, exist_ok=True)
     buf = io.BytesIO()
     torch.save({**payload, "versions": versions()}, buf)
-    data = buf.getvalue()
-    digest = hashlib.sha256(data).hexdigest()
-    for target, content in ((path, data), (path.with_name(path.name + ".sha256"), digest.encode())):
-        tmp = target.with_name(target.name + ".tmp")
-        with open(tmp, "wb") as f:
-            f.write(content)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, target)
+    data = _with_digest(buf.getvalue())
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    path.with_name(path.name + ".sha256").unlink(missing_ok=True)  # an earlier file's, now stale
     _fsync_dir(path.parent)
     return path
 
 
-def load_checkpoint(path: str | Path, *, expect_format: int = FORMAT) -> dict[str, Any]:
-    """The payload of a checkpoint; :class:`CheckpointError` naming the file when it is unusable."""
+def load_checkpoint(path: str | Path, *, expect_format: int = FORMAT, verify: bool = True) -> dict[str, Any]:
+    """The payload of a checkpoint; :class:`CheckpointError` naming the file when it is unusable.
+
+    :param verify: check the file's digest (``False``: load a file without one, e.g. copied
+        without its ``.sha256``; its parameters are still checked to be finite).
+    """
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint file")
     data = path.read_bytes()
-    check = path.with_name(path.name + ".sha256")
-    if check.is_file() and hashlib.sha256(data).hexdigest() != check.read_text().strip():
-        raise CheckpointError(f"{path}: checksum mismatch ({len(data)} bytes): truncated or corrupt")
+    if verify:
+        _check_digest(path, data)
     try:
         payload = torch.load(io.BytesIO(data), weights_only=True, map_location="cpu")
     except Exception as exc:  # torch raises several types for a damaged zip
@@ -82,6 +135,17 @@ def load_checkpoint(path: str | Path, *, expect_format: int = FORMAT) -> dict[st
     got = str(payload.get("versions", {}).get("format"))
     if got != str(expect_format):
         raise CheckpointError(f"{path}: checkpoint format {got}, this hmars_rl reads format {expect_format}")
+    _check_finite(path, payload)
+    return payload
+
+
+def team_payload(policy: TeamPolicy, config: dict, counters: dict, trainer: Optional[dict] = None) -> dict[str, Any]:
+    """What a checkpoint of ``policy`` holds: its weights and spec, the experiment's ``config``
+    (a dict), the ``counters`` and, for ``--resume``, the ``trainer``'s state."""
+    payload = {"policy": policy.state_dict(), "spec": dataclasses.asdict(policy.spec), "config": config,
+               "counters": dict(counters)}
+    if trainer is not None:
+        payload["trainer"] = trainer
     return payload
 
 
@@ -128,9 +192,10 @@ def policy_config_of(payload: dict) -> PolicyConfig:
     return from_dict(PolicyConfig, sizes)
 
 
-def load_policy(path: str | Path):
-    """The team of a checkpoint (``weights_only`` load; a clear error for a damaged or foreign file)."""
-    payload = load_checkpoint(path)
+def load_policy(path: str | Path, *, verify: bool = True):
+    """The team of a checkpoint (``weights_only`` load; a clear error for a damaged or foreign file;
+    ``verify``: see :func:`load_checkpoint`)."""
+    payload = load_checkpoint(path, verify=verify)
     try:
         check_layouts(payload["spec"], path)  # a CheckpointError of its own, not caught below
         spec = spec_from_dict(payload["spec"])
@@ -142,6 +207,6 @@ def load_policy(path: str | Path):
     return policy
 
 
-def env_of_checkpoint(path: str | Path) -> EnvConfig:
+def env_of_checkpoint(path: str | Path, *, verify: bool = True) -> EnvConfig:
     """The simulator config a checkpoint was trained with."""
-    return from_dict(EnvConfig, load_checkpoint(path)["config"]["env"])
+    return from_dict(EnvConfig, load_checkpoint(path, verify=verify)["config"]["env"])

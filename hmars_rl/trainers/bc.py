@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Callable, Optional
 
 import numpy as np
@@ -34,27 +35,46 @@ def group_rows(data: dict[str, np.ndarray], prefix: str, agents: list[int]) -> n
     return np.flatnonzero(np.isin(data[f"{prefix}_agent"], agents))
 
 
-def clone(policy: TeamPolicy, data: dict[str, np.ndarray], pools: torch.Tensor, *, epochs: int, batch_size: int,
-          lr: float, seed: int, log: Optional[Callable[[str, float, int], None]] = None, step0: int = 0,
-          progress=None, epoch_fraction: float = 1.0, augment: tuple[str, ...] = ()) -> dict[str, float]:
+@dataclasses.dataclass(frozen=True)
+class CloneSettings:
+    """One cloning round: its epochs, minibatches, optimiser and draws."""
+
+    epochs: int
+    batch_size: int
+    lr: float  #: Adam's learning rate (a fresh optimiser per round)
+    seed: int  #: of the minibatches' (and the symmetries') generator
+    #: the step of the round's first epoch in the logged metrics (rounds log one after another)
+    step0: int = 0
+    #: an epoch visits a fresh random ``epoch_fraction`` of each group's and level's rows (1: all of
+    #: them), so an epoch over aggregated DAgger data can cost one round's worth of steps however
+    #: many rounds came before
+    epoch_fraction: float = 1.0
+    #: the levels (``"cell"``, ``"region"``) whose minibatches are cloned with each sample under one
+    #: of the square's eight symmetries, drawn per sample (:mod:`hmars_rl.envs.symmetry`); the
+    #: accuracies are then those on the transformed samples
+    augment: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        if not 0.0 < self.epoch_fraction <= 1.0:
+            raise ValueError(f"epoch_fraction: must lie in (0, 1], got {self.epoch_fraction}")
+        if not set(self.augment) <= {"cell", "region"}:
+            raise ValueError(f"augment: levels are 'cell' and 'region', got {tuple(self.augment)}")
+
+
+def clone(policy: TeamPolicy, data: dict[str, np.ndarray], pools: torch.Tensor, settings: CloneSettings, *,
+          log: Optional[Callable[[str, float, int], None]] = None,
+          on_epoch: Optional[Callable[[int], None]] = None) -> dict[str, float]:
     """Fit both levels of every group to the teacher's labels; returns the final training accuracies
     (over the rows each epoch visited).
 
-    ``log(tag, value, step)`` receives ``losses/<group>/bc_{cell,region}`` per epoch.
-
-    :param epoch_fraction: an epoch visits a fresh random ``epoch_fraction`` of each group's and
-        level's rows (1: all of them), so an epoch over aggregated DAgger data can cost one round's
-        worth of steps however many rounds came before.
-    :param augment: the levels (``"cell"``, ``"region"``) whose minibatches are cloned with each
-        sample under one of the square's eight symmetries, drawn per sample (:mod:`hmars_rl.envs.symmetry`); the
-        accuracies are then those on the transformed samples.
+    :param log: ``log(tag, value, step)`` receives ``losses/<group>/bc_{cell,region}`` and
+        ``charts/<group>/teacher_agreement_{cell,region}`` per epoch.
+    :param on_epoch: called with each epoch's step (``settings.step0 + epoch``) when it ends.
     """
-    if not 0.0 < epoch_fraction <= 1.0:
-        raise ValueError(f"epoch_fraction: must lie in (0, 1], got {epoch_fraction}")
-    if not set(augment) <= {"cell", "region"}:
-        raise ValueError(f"augment: levels are 'cell' and 'region', got {tuple(augment)}")
+    epochs, batch_size, seed = settings.epochs, settings.batch_size, settings.seed
+    step0, epoch_fraction, augment = settings.step0, settings.epoch_fraction, settings.augment
     gen = torch.Generator().manual_seed(seed)
-    opt = torch.optim.Adam(policy.parameters(), lr=lr)
+    opt = torch.optim.Adam(policy.parameters(), lr=settings.lr)
     tensors = {k: torch.from_numpy(v) for k, v in data.items()}
     turned_pools = transform_pools(pools) if "region" in augment else None
     acc: dict[str, float] = {}
@@ -93,6 +113,6 @@ def clone(policy: TeamPolicy, data: dict[str, np.ndarray], pools: torch.Tensor, 
                 if log is not None:
                     log(f"losses/{g}/bc_{level}", loss_sum / total, step0 + epoch)
                     log(f"charts/{g}/teacher_agreement_{level}", right / total, step0 + epoch)
-        if progress is not None:
-            progress.update(1)
+        if on_epoch is not None:
+            on_epoch(step0 + epoch)
     return acc

@@ -1,5 +1,10 @@
 """Where MAPPO's rollouts come from: this process, worker processes, or Ray actors.
 
+One class per backend behind :class:`Collector` (the shape of TorchRL's
+``collectors/_base.py``): ``collect`` a rollout, ``update_weights`` (push the learner's
+weights), ``shutdown``, and ``state_dict`` / ``load_state_dict`` for ``--resume``.
+:func:`make_collector` picks the class once from ``train.collector.backend``.
+
 Every backend runs the same :class:`RolloutWorker`: its own shard of the environments (a
 :class:`SearchCore` over the training maps), its own copy of the team and its own generators
 (worker ``k`` is seeded ``seed + WORKER_SEED_STRIDE * k``, so one worker of any backend gives
@@ -129,15 +134,26 @@ def collect(ctl, steps: int, stats: dict) -> Rollout:
                    decision_rmask=torch.cat(rmasks)[perm], episodes=episodes, **out)
 
 
+@dataclasses.dataclass(frozen=True)
+class CollectionJob:
+    """What every collector of a run builds and runs (picklable: it travels to worker processes and Ray actors)."""
+
+    env_cfg: Any  #: the simulator's EnvConfig
+    train_maps: int  #: procedural training maps, seeds map.seed .. map.seed + n - 1
+    steps: int  #: steps per environment per rollout
+    seed: int  #: the run's seed (worker k: seed + WORKER_SEED_STRIDE * k)
+    spec: dict = dataclasses.field(default_factory=dict)  #: the team's TeamSpec as a dict (workers build their copy)
+    policy_cfg: Any = None  #: the team's PolicyConfig
+
+
 class RolloutWorker:
     """One collector: a shard of the environments, a copy of the team, its own generators.
 
-    Built either from configs (in a worker process or a Ray actor) or around the learner's
+    Built either from the job alone (in a worker process or a Ray actor) or around the learner's
     own ``policy`` and ``core`` (the ``direct`` backend, no copy).
     """
 
-    def __init__(self, env_cfg, train_maps: int, n_envs: int, spec: dict, policy_cfg, seed: int, index: int = 0,
-                 *, policy=None, core=None):
+    def __init__(self, job: CollectionJob, n_envs: int, index: int = 0, *, policy=None, core=None):
         from hmars_rl.policies.team import TeamController
 
         if core is None:
@@ -145,13 +161,13 @@ class RolloutWorker:
             from hmars_rl.envs.factory import make_worlds
 
             torch.set_num_threads(1)  # one core per collector: the learner and the other workers have the rest
-            core = SearchCore(env_cfg, make_worlds(env_cfg, train_maps), n_envs)
+            core = SearchCore(job.env_cfg, make_worlds(job.env_cfg, job.train_maps), n_envs)
         if policy is None:
             from hmars_rl.policies.checkpoint import build_policy, spec_from_dict
 
-            policy = build_policy(spec_from_dict(spec), policy_cfg, seed)
-        self.index, self.core, self.policy = index, core, policy
-        seed = seed + WORKER_SEED_STRIDE * index
+            policy = build_policy(spec_from_dict(job.spec), job.policy_cfg, job.seed)
+        self.index, self.core, self.policy, self.steps = index, core, policy, job.steps
+        seed = job.seed + WORKER_SEED_STRIDE * index
         self.ctl = TeamController(policy, core, seed=seed)
         self.stats = {k: torch.zeros(core.B) for k in ("confirmed", "defused", "return")}
         self.digest = weights_digest(policy)
@@ -162,8 +178,8 @@ class RolloutWorker:
         self.digest = weights_digest(self.policy)
         return self.digest
 
-    def collect(self, steps: int) -> Rollout:
-        ro = collect(self.ctl, steps, self.stats)
+    def collect(self) -> Rollout:
+        ro = collect(self.ctl, self.steps, self.stats)
         ro.worker = torch.full((self.core.B,), self.index, dtype=torch.long)
         ro.weights = [self.digest]
         return ro
@@ -266,98 +282,38 @@ def ensure_ray(address: str, num_cpus: Optional[int] = None):
     return ray
 
 
-class Collectors:
-    """The learner's side: push weights, collect, checkpoint the workers' state.
+class Collector:
+    """The learner's side of one backend: push weights, collect, checkpoint the workers' state.
 
-    :param policy: the learner's team (pushed to the workers; ``direct`` acts with it).
-    :param core: the learner's simulator (``direct`` collects on it; other backends only read its shape).
+    Subclasses say how a call reaches every worker (:meth:`_call_all`) and how a rollout is
+    collected; the learner only calls the public methods.
     """
 
-    def __init__(self, cfg, env_cfg, train_maps: int, policy, core, steps: int, seed: int):
-        self.cfg, self.steps, self.policy = cfg, steps, policy
-        self.backend, n = cfg.backend, cfg.num_collectors
-        if self.backend == "direct":
-            if n != 1:
-                raise ConfigError(f"train.collector: backend 'direct' runs one collector, got num_collectors {n}")
-            self.workers = [RolloutWorker(env_cfg, train_maps, core.B, {}, None, seed, policy=policy, core=core)]
-            return
-        if core.B % n:
-            raise ConfigError(f"train.ppo.envs {core.B} must be a multiple of train.collector.num_collectors {n}")
-        common = {"env_cfg": env_cfg, "train_maps": train_maps, "n_envs": core.B // n,
-                  "spec": dataclasses.asdict(policy.spec), "policy_cfg": policy.cfg, "seed": seed}
-        self._pending = False
-        if self.backend == "process":
-            ctx = mp.get_context("spawn")  # fork would copy the learner's torch threads and locks
-            self.workers = [_ProcessHandle(ctx, dict(common, index=k)) for k in range(n)]
-        elif self.backend == "ray":
-            need = math.ceil(n * cfg.ray_cpus_per_collector)
-            ray = ensure_ray(cfg.ray_address, max(os.cpu_count() or 1, need))
-            actor = ray.remote(num_cpus=cfg.ray_cpus_per_collector)(RolloutWorker)
-            self.workers = [actor.remote(**common, index=k) for k in range(n)]
-            ray.get([w.state_dict.remote() for w in self.workers])  # construction errors surface here
-        else:
-            raise ConfigError(f"train.collector.backend: unknown {self.backend!r}; choose direct, process or ray")
+    backend = ""
 
-    # ------------------------------------------------------------------ calls on every worker
-
-    def _call_all(self, name: str, per_worker: Optional[list] = None, shared: tuple = ()) -> list:
-        args = per_worker or [shared] * len(self.workers)
-        if self.backend == "direct":
-            return [getattr(self.workers[0], name)(*args[0])]
-        if self.backend == "ray":
-            import ray
-
-            return ray.get([getattr(w, name).remote(*a) for w, a in zip(self.workers, args)])
-        for w, a in zip(self.workers, args):
-            w.call(name, *a)
-        return [w.result() for w in self.workers]
-
-    def _start(self) -> None:
-        state = {k: v.detach().clone() for k, v in self.policy.state_dict().items()}
-        if self.backend == "ray":
-            import ray
-
-            ref = ray.put(state)  # one copy in the object store for every actor
-            for w in self.workers:  # an actor runs its calls in order: the weights land before collect
-                w.set_weights.remote(ref)
-            self._refs = [w.collect.remote(self.steps) for w in self.workers]
-        else:
-            for w in self.workers:
-                w.call("set_weights", state)
-            for w in self.workers:
-                w.result()
-            for w in self.workers:
-                w.call("collect", self.steps)
-        self._pending = True
-
-    def _finish(self) -> list[Rollout]:
-        self._pending = False
-        if self.backend == "ray":
-            import ray
-
-            return ray.get(self._refs)
-        return [w.result() for w in self.workers]
+    def __init__(self, policy):
+        """:param policy: the learner's team (its weights are what :meth:`update_weights` pushes)."""
+        self.policy = policy
+        self.workers: list = []
 
     def collect(self) -> Rollout:
-        """One rollout of every environment (sync: with the current weights; async: one update old)."""
-        if self.backend == "direct":
-            return self.workers[0].collect(self.steps)
-        if not self._pending:
-            self._start()
-        parts = self._finish()
-        if not self.cfg.sync:
-            self._start()  # the next rollout runs while the learner updates on this one
-        return concat_rollouts(parts)
+        """One rollout of every environment, the workers' shards stacked along the environment axis."""
+        raise NotImplementedError
+
+    def update_weights(self) -> None:
+        """Give every worker the learner's current weights (done before each collection)."""
+        raise NotImplementedError
+
+    def _call_all(self, name: str, per_worker: list[tuple]) -> list:
+        """``worker.name(*args)`` on every worker, its own args each; the results in worker order."""
+        raise NotImplementedError
+
+    def _weights(self) -> dict:
+        return {k: v.detach().clone() for k, v in self.policy.state_dict().items()}
 
     def state_dict(self) -> dict:
-        """The workers' simulators, options, generators and episode sums.
-
-        With ``sync: false`` the rollout prefetched for the next iteration is dropped first (its
-        frames were never counted), so a resumed run continues exactly like an uninterrupted one.
-        """
-        if self.backend != "direct" and self._pending:
-            self._finish()
-        return {"backend": self.backend, "workers": self._call_all("state_dict")}
+        """The workers' simulators, options, generators and episode sums."""
+        return {"backend": self.backend, "workers": self._call_all("state_dict", [()] * len(self.workers))}
 
     def load_state_dict(self, state: dict) -> None:
         from hmars_rl.errors import CheckpointError
@@ -366,15 +322,161 @@ class Collectors:
         if have != (self.backend, len(self.workers)):
             raise CheckpointError(f"the checkpoint's collectors (backend {have[0]!r}, {have[1]} workers) differ from "
                                   f"this config's (backend {self.backend!r}, {len(self.workers)} workers)")
-        self._call_all("load_state_dict", per_worker=[(s,) for s in state["workers"]])
+        self._call_all("load_state_dict", [(s,) for s in state["workers"]])
 
-    def close(self) -> None:
-        if self.backend == "process":
-            for w in self.workers:
-                w.close()
-        elif self.backend == "ray":
-            import ray
-
-            for w in self.workers:
-                ray.kill(w)
+    def shutdown(self) -> None:
+        """Stop the workers (nothing to do in the learner's own process)."""
         self.workers = []
+
+
+class DirectCollector(Collector):
+    """One worker in the learner's process, acting with the learner's own networks on its own simulator."""
+
+    backend = "direct"
+
+    def __init__(self, cfg, job: CollectionJob, policy, core):
+        """:param core: the learner's simulator, which this collector steps."""
+        super().__init__(policy)
+        if cfg.num_collectors != 1:
+            raise ConfigError(f"train.collector: backend 'direct' runs one collector, got num_collectors {cfg.num_collectors}")
+        self.workers = [RolloutWorker(job, core.B, policy=policy, core=core)]
+
+    def collect(self) -> Rollout:
+        return self.workers[0].collect()
+
+    def update_weights(self) -> None:
+        """Nothing to push: the worker acts with the learner's networks."""
+
+    def _call_all(self, name: str, per_worker: list[tuple]) -> list:
+        return [getattr(self.workers[0], name)(*per_worker[0])]
+
+
+class _RemoteCollector(Collector):
+    """Workers outside the learner's process; with ``sync: false`` the next rollout is collected
+    while the learner updates on this one."""
+
+    def __init__(self, cfg, job: CollectionJob, policy, core):
+        """:param core: the learner's simulator (only its batch size is read: the workers have their own)."""
+        super().__init__(policy)
+        n = cfg.num_collectors
+        if core.B % n:
+            raise ConfigError(f"train.ppo.envs {core.B} must be a multiple of train.collector.num_collectors {n}")
+        self.sync, self._pending = cfg.sync, False
+        self.workers = self._start_workers(cfg, dataclasses.replace(job, spec=dataclasses.asdict(policy.spec),
+                                                                     policy_cfg=policy.cfg), core.B // n)
+
+    def _start_workers(self, cfg, job: CollectionJob, n_envs: int) -> list:
+        raise NotImplementedError
+
+    def _launch(self) -> None:
+        """Push the weights, then start every worker's rollout."""
+        raise NotImplementedError
+
+    def _gather(self) -> list[Rollout]:
+        """The rollouts :meth:`_launch` started."""
+        raise NotImplementedError
+
+    def collect(self) -> Rollout:
+        """Sync: with the current weights; async: with those of one update earlier."""
+        if not self._pending:
+            self._launch()
+            self._pending = True
+        parts = self._gather()
+        self._pending = False
+        if not self.sync:
+            self._launch()  # the next rollout runs while the learner updates on this one
+            self._pending = True
+        return concat_rollouts(parts)
+
+    def state_dict(self) -> dict:
+        """With ``sync: false`` the rollout prefetched for the next iteration is dropped first (its
+        frames were never counted), so a resumed run continues exactly like an uninterrupted one."""
+        if self._pending:
+            self._gather()
+            self._pending = False
+        return super().state_dict()
+
+
+class ProcessCollector(_RemoteCollector):
+    """``num_collectors`` spawned worker processes, one pipe each."""
+
+    backend = "process"
+
+    def _start_workers(self, cfg, job: CollectionJob, n_envs: int) -> list:
+        ctx = mp.get_context("spawn")  # fork would copy the learner's torch threads and locks
+        return [_ProcessHandle(ctx, {"job": job, "n_envs": n_envs, "index": k}) for k in range(cfg.num_collectors)]
+
+    def _call_all(self, name: str, per_worker: list[tuple]) -> list:
+        for w, a in zip(self.workers, per_worker):
+            w.call(name, *a)
+        return [w.result() for w in self.workers]
+
+    def update_weights(self) -> None:
+        self._call_all("set_weights", [(self._weights(),)] * len(self.workers))
+
+    def _launch(self) -> None:
+        self.update_weights()
+        for w in self.workers:
+            w.call("collect")
+
+    def _gather(self) -> list[Rollout]:
+        return [w.result() for w in self.workers]
+
+    def shutdown(self) -> None:
+        for w in self.workers:
+            w.close()
+        super().shutdown()
+
+
+class RayCollector(_RemoteCollector):
+    """``num_collectors`` Ray actors, on a local instance or the cluster at ``ray_address``."""
+
+    backend = "ray"
+
+    def _start_workers(self, cfg, job: CollectionJob, n_envs: int) -> list:
+        need = math.ceil(cfg.num_collectors * cfg.ray_cpus_per_collector)
+        ray = ensure_ray(cfg.ray_address, max(os.cpu_count() or 1, need))
+        actor = ray.remote(num_cpus=cfg.ray_cpus_per_collector)(RolloutWorker)
+        workers = [actor.remote(job, n_envs, index=k) for k in range(cfg.num_collectors)]
+        ray.get([w.state_dict.remote() for w in workers])  # construction errors surface here
+        return workers
+
+    def _call_all(self, name: str, per_worker: list[tuple]) -> list:
+        import ray
+
+        return ray.get([getattr(w, name).remote(*a) for w, a in zip(self.workers, per_worker)])
+
+    def update_weights(self) -> None:
+        import ray
+
+        ref = ray.put(self._weights())  # one copy in the object store for every actor
+        for w in self.workers:  # an actor runs its calls in order: the weights land before the next collect
+            w.set_weights.remote(ref)
+
+    def _launch(self) -> None:
+        self.update_weights()
+        self._refs = [w.collect.remote() for w in self.workers]
+
+    def _gather(self) -> list[Rollout]:
+        import ray
+
+        return ray.get(self._refs)
+
+    def shutdown(self) -> None:
+        import ray
+
+        for w in self.workers:
+            ray.kill(w)
+        super().shutdown()
+
+
+#: The collector class of each ``train.collector.backend``.
+COLLECTORS: dict[str, type[Collector]] = {c.backend: c for c in (DirectCollector, ProcessCollector, RayCollector)}
+
+
+def make_collector(cfg, job: CollectionJob, policy, core) -> Collector:
+    """The collector of ``cfg.backend`` (a :class:`~hmars_rl.trainers.config.CollectorConfig`) for
+    ``job``, acting with the learner's ``policy``; ``core`` is the learner's simulator."""
+    if cfg.backend not in COLLECTORS:
+        raise ConfigError(f"train.collector.backend: unknown {cfg.backend!r}; choose {', '.join(COLLECTORS)}")
+    return COLLECTORS[cfg.backend](cfg, job, policy, core)

@@ -140,4 +140,5 @@ class TrainConfig:
               f"checkpoint_every, keep_checkpoints: must be >= 1, got {self.checkpoint_every}, {self.keep_checkpoints}")
         check(self.ppo.envs % self.collector.num_collectors == 0,
               f"ppo.envs {self.ppo.envs} must be a multiple of collector.num_collectors {self.collector.num_collectors}")
-        check(bool(self.name) and "/" not in self.name, f"name: must be a plain folder name, got {self.name!r}")
+        check(bool(self.name) and not {"/", "\\"} & set(self.name) and self.name not in (".", ".."),
+              f"name: a run name is a plain folder name such as 'long_seed0' (no '/', not '.' or '..'), got {self.name!r}")

@@ -1,8 +1,11 @@
 """MAPPO fine-tuning of the hierarchical team (TorchRL's ``MAPPOLoss``, GAE, value norm).
 
-One iteration: a rollout of ``envs x rollout_steps`` with the :class:`TeamController` (in this
-process or on worker processes / Ray actors, :mod:`hmars_rl.trainers.collectors`), then for
-each group two PPO updates:
+:class:`MAPPO` is the algorithm, in the shape of BenchMARL's ``algorithms/common.py``: a few
+hooks (:meth:`~MAPPO.loss_for` a group and level, :meth:`~MAPPO.parameters` and the optimiser,
+:meth:`~MAPPO.batch` from a rollout, :meth:`~MAPPO.update`) and its state for checkpoints. It
+collects nothing: the trainer (:class:`hmars_rl.trainers.trainer.Trainer`) hands it each
+rollout of ``envs x rollout_steps`` steps (from :mod:`hmars_rl.trainers.collectors`); it then
+runs, for each group, two PPO updates:
 
 - **cell level**, every step: the group's agents under the team reward, GAE over steps
   (TorchRL's ``vec_generalized_advantage_estimate``), a centralised critic on the state;
@@ -26,7 +29,6 @@ because the state holds the time left.
 from __future__ import annotations
 
 import copy
-import time
 from typing import Callable, Optional
 
 import torch
@@ -40,8 +42,8 @@ from torchrl.objectives.value.functional import vec_generalized_advantage_estima
 from hmars_rl.envs.core import SearchCore
 from hmars_rl.policies.critic import pooled_state
 from hmars_rl.policies.team import TeamPolicy, region_pools
-from hmars_rl.trainers.collectors import Collectors, Rollout
-from hmars_rl.trainers.config import CollectorConfig, PPOConfig
+from hmars_rl.trainers.collectors import Rollout
+from hmars_rl.trainers.config import PPOConfig
 from hmars_rl.trainers.semimdp import option_advantages
 
 
@@ -116,44 +118,60 @@ def _linear_decay(iteration: int, span: int) -> float:
     return max(0.0, 1.0 - iteration / span)
 
 
-class MAPPOTrainer:
-    """Both levels of every group, their losses and one optimiser."""
+class MAPPO:
+    """MAPPO on both levels of every group: a loss and a KL anchor per (group, level), one optimiser.
 
-    def __init__(self, policy: TeamPolicy, core: SearchCore, cfg: PPOConfig, seed: int,
-                 collectors: Optional[Collectors] = None):
-        """:param collectors: where rollouts come from; by default the learner's own ``core``, in process."""
+    :param policy: the team being trained (after imitation: its weights are also the frozen
+        teacher the KL term anchors to).
+    :param core: the learner's simulator (its maps' pooling matrices).
+    :param seed: of the generator drawing minibatches and region subsets.
+    """
+
+    def __init__(self, policy: TeamPolicy, core: SearchCore, cfg: PPOConfig, seed: int):
         self.policy, self.core, self.cfg = policy, core, cfg
-        self.collectors = collectors or Collectors(CollectorConfig(), core.config, len(core.worlds), policy, core,
-                                                   cfg.rollout_steps, seed)
         self.pools = region_pools(core)
         self.teacher = copy.deepcopy(policy).eval()  # the cloned teacher, frozen: the KL anchor
         for p in self.teacher.parameters():
             p.requires_grad_(False)
-        pools = self.pools
         self.losses: dict[tuple[str, str], MAPPOLoss] = {}
         self.loss_logits: dict[tuple[str, str], _LastOutput] = {}
         for g in policy.spec.groups:
-            nets = policy.groups[g]
-            cell_net = _CellActorNet(nets.cell)
-            cell_actor = _actor(cell_net, [("agents", "window"), ("agents", "mask")], ("agents",))
-            cell_critic = TensorDictModule(nets.cell_critic, in_keys=["state"], out_keys=[("agents", "state_value")])
-            self.losses[(g, "cell")] = _loss(cell_actor, cell_critic, cfg, ("agents",), multi=True)
-            reg_net = _RegionActorNet(nets.region, pools)
-            reg_actor = _actor(reg_net, ["images", "world", "rmask"], ())
-            reg_critic = TensorDictModule(_RegionCriticNet(nets.region_critic), in_keys=["state", "agent"],
-                                          out_keys=["state_value"])
-            self.losses[(g, "region")] = _loss(reg_actor, reg_critic, cfg, (), multi=False)
-            self.loss_logits[(g, "cell")], self.loss_logits[(g, "region")] = _LastOutput(cell_net), _LastOutput(reg_net)
-        params = list(policy.parameters()) + [p for l in self.losses.values() for p in l.value_norm.parameters()]
-        self.opt = torch.optim.Adam(params, lr=cfg.lr)
+            for level in ("cell", "region"):
+                self.losses[(g, level)], self.loss_logits[(g, level)] = self.loss_for(g, level)
+        self.opt = torch.optim.Adam(self.parameters(), lr=cfg.lr)
         self.gen = torch.Generator().manual_seed(seed)
 
+    # ------------------------------------------------------------------ hooks
+
+    def loss_for(self, group: str, level: str) -> tuple[MAPPOLoss, _LastOutput]:
+        """The loss of one group's level, and the hook keeping the logits it computes (for the KL)."""
+        nets = self.policy.groups[group]
+        if level == "cell":
+            net = _CellActorNet(nets.cell)
+            actor = _actor(net, [("agents", "window"), ("agents", "mask")], ("agents",))
+            critic = TensorDictModule(nets.cell_critic, in_keys=["state"], out_keys=[("agents", "state_value")])
+            return _loss(actor, critic, self.cfg, ("agents",), multi=True), _LastOutput(net)
+        net = _RegionActorNet(nets.region, self.pools)
+        actor = _actor(net, ["images", "world", "rmask"], ())
+        critic = TensorDictModule(_RegionCriticNet(nets.region_critic), in_keys=["state", "agent"],
+                                  out_keys=["state_value"])
+        return _loss(actor, critic, self.cfg, (), multi=False), _LastOutput(net)
+
+    def parameters(self) -> list[nn.Parameter]:
+        """What the optimiser trains: the team's networks and the losses' value normalisers."""
+        return list(self.policy.parameters()) + [p for l in self.losses.values() for p in l.value_norm.parameters()]
+
+    def batch(self, ro: Rollout, group: str, level: str, states: Optional[torch.Tensor] = None) -> Optional[TensorDict]:
+        """One group's level of a rollout as the loss reads it (advantages and targets included);
+        None when the group made no decision of that level."""
+        return self._cell_batch(ro, group, states) if level == "cell" else self._region_batch(ro, group, states)
+
     def state_dict(self) -> dict:
-        """The trainer's own state (the policy's weights are saved by the caller)."""
+        """The algorithm's own state (the policy's weights and the collectors' are saved by the caller)."""
         return {
             "teacher": self.teacher.state_dict(), "optimizer": self.opt.state_dict(),
             "value_norms": {f"{g}/{lvl}": l.value_norm.state_dict() for (g, lvl), l in self.losses.items()},
-            "collectors": self.collectors.state_dict(), "rng": self.gen.get_state(),
+            "rng": self.gen.get_state(),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -161,7 +179,6 @@ class MAPPOTrainer:
         self.opt.load_state_dict(state["optimizer"])
         for (g, lvl), l in self.losses.items():
             l.value_norm.load_state_dict(state["value_norms"][f"{g}/{lvl}"])
-        self.collectors.load_state_dict(state["collectors"])
         self.gen.set_state(state["rng"])
 
     def learning_rate(self, iteration: int) -> float:
@@ -259,6 +276,8 @@ class MAPPOTrainer:
         return (p_ref * (torch.log_softmax(ref, -1) - torch.log_softmax(logits_now, -1))).sum(-1).mean()
 
     def update(self, ro: Rollout, iteration: int, log: Callable[[str, float, int], None]) -> None:
+        """The update of MAPPO iteration ``iteration`` (0-based) from rollout ``ro``; ``log(tag,
+        value, step)`` receives the losses and charts of every group and level."""
         cfg = self.cfg
         warm = iteration < cfg.critic_warmup_iterations
         kl_w = self.kl_weight(iteration)
@@ -269,7 +288,7 @@ class MAPPOTrainer:
         for (g, level), loss_fn in self.losses.items():
             if cfg.train_levels not in ("both", level):
                 continue
-            td = self._cell_batch(ro, g, states) if level == "cell" else self._region_batch(ro, g, states)
+            td = self.batch(ro, g, level, states)
             if td is None:
                 continue
             # Once the KL's weight is 0 the teacher only feeds the logged KL, so its logits are then
@@ -315,19 +334,3 @@ class MAPPOTrainer:
                 log(f"{prefix}/{g}/{level}_{k}", v / max(kl_count if k == "kl_teacher" else count, 1), iteration)
         log("charts/kl_weight", kl_w, iteration)
         log("charts/learning_rate", lr, iteration)
-
-    def iterate(self, iteration: int, log: Callable[[str, float, int], None]) -> dict:
-        t0 = time.perf_counter()
-        ro = self.collectors.collect()
-        t1 = time.perf_counter()
-        self.update(ro, iteration, log)
-        t2 = time.perf_counter()
-        frames = ro.reward.numel()
-        log("timers/rollout_s", t1 - t0, iteration)
-        log("timers/update_s", t2 - t1, iteration)
-        log("charts/SPS", frames / (t2 - t0), iteration)
-        if ro.episodes:
-            for k in ("confirmed", "defused", "return"):
-                log(f"charts/episode_{k}", sum(e[k] for e in ro.episodes) / len(ro.episodes), iteration)
-        return {"frames": frames, "sps": frames / (t2 - t0), "episodes": ro.episodes, "worker": ro.worker,
-                "weights": ro.weights}

@@ -1,34 +1,49 @@
-"""The run folder's checkpoints: listing, the newest readable one, pruning, shipping."""
+"""The run folder ``runs/<name>/`` of one training run: its checkpoints (listing, the newest
+readable one, pruning), its config, and shipping a checkpoint.
+
+A run folder belongs to one run. A new run into a folder that holds anything is refused up
+front (:meth:`RunFolder.claim`) with the three ways on: ``--resume`` it, choose a new
+``--name``, or ``--overwrite`` it (which empties it first). Pruning removes only checkpoints
+older than the one just written, so a run never deletes what it has just saved.
+"""
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
-from hmars_rl.errors import CheckpointError
-from hmars_rl.policies.checkpoint import load_checkpoint, save_checkpoint
+from hmars_rl.errors import CheckpointError, ConfigError
+from hmars_rl.policies.checkpoint import check_layouts, load_checkpoint, save_checkpoint
 
 
 def checkpoint_files(folder: str | Path) -> list[Path]:
     """The checkpoints of a run folder, oldest first (by the frame counter in the name)."""
     folder = Path(folder)
-    return sorted(folder.glob("ckpt_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
+    return sorted(folder.glob("ckpt_*.pt"), key=_frames_of)
 
 
-def latest_good(folder: str | Path, warn=None) -> Optional[tuple[Path, dict[str, Any]]]:
+def _frames_of(path: Path) -> int:
+    return int(path.stem.split("_")[1])
+
+
+def latest_good(folder: str | Path, warn: Optional[Callable[[str], None]] = None, *,
+                verify: bool = True) -> Optional[tuple[Path, dict[str, Any]]]:
     """The newest checkpoint of ``folder`` that loads; damaged newer ones are skipped with ``warn``."""
     for path in reversed(checkpoint_files(folder)):
         try:
-            return path, load_checkpoint(path)
+            return path, load_checkpoint(path, verify=verify)
         except CheckpointError as exc:
             if warn is not None:
                 warn(f"skipping {exc}")
     return None
 
 
-def prune(folder: str | Path, keep: int) -> None:
-    """Delete all but the ``keep`` newest checkpoints (and their checksums)."""
-    for path in checkpoint_files(folder)[:-keep]:
+def prune(folder: str | Path, keep: int, newest: Path) -> None:
+    """Delete all but the ``keep`` newest checkpoints up to ``newest`` (just written; kept), and
+    their checksums. Checkpoints past ``newest`` are not this run's history: they are left."""
+    upto = [p for p in checkpoint_files(folder) if _frames_of(p) <= _frames_of(newest)]
+    for path in upto[:-keep]:
         path.unlink(missing_ok=True)
         path.with_name(path.name + ".sha256").unlink(missing_ok=True)
 
@@ -38,3 +53,73 @@ def ship(src: str | Path, dst: str | Path) -> Path:
     without the trainer's state (optimiser, workers' simulators, generators), which only ``--resume`` needs."""
     payload = load_checkpoint(src)
     return save_checkpoint(dst, {k: v for k, v in payload.items() if k not in ("trainer", "versions")})
+
+
+class RunFolder:
+    """``runs_dir/name``: ``config.yaml``, TensorBoard events, ``checkpoints/``, ``imitation.pt``, ``eval.json``."""
+
+    def __init__(self, runs_dir: str | Path, name: str):
+        """:param name: a plain folder name (``TrainConfig.validate`` checks it)."""
+        self.name = name
+        self.path = Path(runs_dir) / name
+        self.checkpoints = self.path / "checkpoints"
+
+    def claim(self, *, resume: bool, overwrite: bool) -> None:
+        """Make the folder this run's: a new run needs it absent or empty (``overwrite`` empties it)."""
+        if resume and overwrite:
+            raise ConfigError("--resume continues the run in the folder, --overwrite deletes it: choose one")
+        if not resume and self.path.is_dir() and any(self.path.iterdir()):
+            if not overwrite:
+                raise ConfigError(f"{self.path} holds another run: continue it with --resume, choose another "
+                                  f"--name, or start it again with --overwrite (deletes the folder's contents)")
+            shutil.rmtree(self.path)
+        self.path.mkdir(parents=True, exist_ok=True)
+
+    def write_config(self, text: str) -> None:
+        (self.path / "config.yaml").write_text(text)
+
+    def latest(self, warn: Callable[[str], None], *, verify: bool = True) -> tuple[Path, dict[str, Any]]:
+        """The newest readable checkpoint, to resume from."""
+        found = latest_good(self.checkpoints, warn=warn, verify=verify)
+        if found is None:
+            raise CheckpointError(f"{self.checkpoints}: no readable checkpoint to resume from")
+        return found
+
+    def save(self, payload: dict[str, Any], frames: int, keep: int) -> Path:
+        """Write checkpoint ``ckpt_<frames>.pt``, then prune to the ``keep`` newest."""
+        path = save_checkpoint(self.checkpoints / f"ckpt_{frames}.pt", payload)
+        prune(self.checkpoints, keep, path)
+        return path
+
+    def keep_imitation(self, path: Path) -> Path:
+        """A copy of the imitation checkpoint ``path`` as ``imitation.pt``, outside the pruned series."""
+        return save_checkpoint(self.path / "imitation.pt", load_checkpoint(path))
+
+    def newest(self) -> Path:
+        return checkpoint_files(self.checkpoints)[-1]
+
+
+def check_resumable(config: dict, payload: dict, path: Path) -> None:
+    """Resuming needs the same env and networks as the checkpoint at ``path`` was written with;
+    other fields (iterations, eval) may change. ``config``: this run's experiment as a dict."""
+    for section in ("env",):
+        if payload["config"].get(section) != config.get(section):
+            raise CheckpointError(f"{path}: written with another '{section}' config than this run's; "
+                                  "resume with the run's own config.yaml")
+    if payload["config"]["train"]["policy"] != config["train"]["policy"]:
+        raise CheckpointError(f"{path}: written with other train.policy sizes "
+                              f"({payload['config']['train']['policy']}) than this config's ({config['train']['policy']})")
+    check_layouts(payload["spec"], path)
+
+
+def start_from_imitation(imitation: str | Path, run: Path, config: dict) -> Path:
+    """Put imitation checkpoint ``imitation`` (``RUN/imitation.pt`` of ``hmars train``) into the
+    empty run folder ``run`` under ``config`` (a dict of the experiment: the same env and networks,
+    checked on resume; other MAPPO settings free), so ``--resume`` starts MAPPO from it."""
+    payload = load_checkpoint(imitation)
+    check_layouts(payload["spec"], imitation)
+    if payload["counters"]["phase"] != "imitation":
+        raise CheckpointError(f"{imitation}: phase {payload['counters']['phase']!r}, need an imitation checkpoint")
+    payload["config"] = config
+    return save_checkpoint(run / "checkpoints" / f"ckpt_{payload['counters']['teacher_samples']}.pt",
+                           {k: v for k, v in payload.items() if k != "versions"})

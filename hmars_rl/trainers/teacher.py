@@ -24,6 +24,7 @@ channel and its label agree); the learner's goals are restored before it acts.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import dataclasses
 from typing import Optional
 
 import numpy as np
@@ -117,17 +118,41 @@ def _learner(blob: dict):
     return policy.eval()
 
 
-def collect(env_config: EnvConfig, n_maps: int, n_envs: int, steps: int, seed: int, region_every: int, workers: int,
-            learner: Optional[dict] = None, beta: float = 1.0) -> dict[str, np.ndarray]:
-    """Teacher data from ``workers`` processes, each over its share of the maps and environments.
+@dataclasses.dataclass(frozen=True)
+class TeacherJob:
+    """One teacher rollout over the training maps, split between worker processes."""
+
+    n_maps: int  #: training maps, offsets 0 .. n_maps - 1
+    n_envs: int  #: environments in all
+    steps: int
+    seed: int  #: worker k's rollout is seeded ``seed * 1000 + k``
+    region_every: int  #: keep the region samples of one step in this many
+    workers: int = 1
+    #: a DAgger round's learner (the state dict, spec and config of a TeamPolicy), which acts with
+    #: probability ``1 - beta`` per environment and step; None: the teacher alone
+    learner: Optional[dict] = None
+    beta: float = 1.0
+
+    @classmethod
+    def of(cls, train, seed: int, learner: Optional[dict] = None) -> "TeacherJob":
+        """The job of a run's ``train`` config (its ``teacher`` section) with ``seed``."""
+        tc = train.teacher
+        return cls(train.train_maps, tc.envs, tc.steps, seed, tc.region_every, tc.workers, learner,
+                   tc.dagger_beta if learner is not None else 1.0)
+
+
+def collect(env_config: EnvConfig, job: TeacherJob) -> dict[str, np.ndarray]:
+    """Teacher data from ``job.workers`` processes, each over its share of the maps and environments.
 
     The world of each sample is reported as its map offset (``region_world`` indexes the
     training maps ``0 .. n_maps - 1``).
     """
+    n_maps, n_envs, workers = job.n_maps, job.n_envs, job.workers
     workers = max(1, min(workers, n_envs))
     shares = np.array_split(np.arange(n_maps), workers) if n_maps >= workers else [np.arange(n_maps)] * workers
     envs = [len(x) for x in np.array_split(np.arange(n_envs), workers)]
-    jobs = [(env_config, [int(i) for i in share], e, steps, seed * 1000 + k, region_every, learner, beta)
+    jobs = [(env_config, [int(i) for i in share], e, job.steps, job.seed * 1000 + k, job.region_every, job.learner,
+             job.beta)
             for k, (share, e) in enumerate(zip(shares, envs))]
     if workers == 1:
         threads = torch.get_num_threads()
@@ -151,6 +176,6 @@ def two_rollouts(exp, train_envs: int, val_envs: int, level: str, region_every: 
     every = tc.region_every if region_every is None else region_every
     out = {}
     for split, envs, seed in (("train", train_envs, 0), ("val", val_envs, 99)):
-        raw = collect(env, exp.train.train_maps, envs, tc.steps, seed, every, tc.workers)
+        raw = collect(env, TeacherJob(exp.train.train_maps, envs, tc.steps, seed, every, tc.workers))
         out[split] = {k: torch.from_numpy(v) for k, v in raw.items() if k.startswith(f"{level}_")}
     return out
