@@ -81,8 +81,8 @@ def _check_digest(path: Path, data: bytes) -> None:
         beside = path.with_name(path.name + ".sha256")
         if not beside.is_file():
             raise CheckpointError(f"{path}: no digest inside the file and no {beside.name} beside it: truncated, "
-                                  "altered or not an hmars_rl checkpoint; load it unchecked with --no-verify "
-                                  "(verify=False) only if you trust it")
+                                  "altered or not an hmars_rl checkpoint; only if you trust it, load it unchecked "
+                                  "(hmars train --resume --no-verify; verify=False in Python)")
         body, want = data, beside.read_text().strip()
     if hashlib.sha256(body).hexdigest() != want:
         raise CheckpointError(f"{path}: checksum mismatch ({len(data)} bytes): truncated or corrupt")
