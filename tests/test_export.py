@@ -293,8 +293,8 @@ def test_export_checkpoint_writes_the_folder(tmp_path, one_thread):
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
 
     data = ckpt.read_bytes()
-    ckpt.write_bytes(data[: len(data) // 2])  # truncated: the checksum beside it no longer matches
-    with pytest.raises(CheckpointError, match="checksum mismatch"):
+    ckpt.write_bytes(data[: len(data) // 2])  # truncated: the digest at the file's end is gone
+    with pytest.raises(CheckpointError, match="no digest inside the file.*truncated"):
         export_checkpoint(str(ckpt), str(tmp_path / "bad"))
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")
