@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Callable, Optional
 
 import numpy as np
@@ -9,7 +10,6 @@ import torch
 import torch.nn.functional as F
 
 from hmars_rl.envs.symmetry import augment_cells, augment_regions, transform_pools
-from hmars_rl.policies.region import masked_logits, pool_by_world
 from hmars_rl.policies.team import TeamPolicy
 
 
@@ -27,36 +27,54 @@ def cell_logits(policy: TeamPolicy, group: str, window: torch.Tensor, mask: torc
 def region_logits(policy: TeamPolicy, group: str, images: torch.Tensor, world: torch.Tensor, n_regions: torch.Tensor,
                   pools: torch.Tensor) -> torch.Tensor:
     """Masked (N, R) region logits for samples of several maps (regions past ``n_regions`` masked)."""
-    logits = pool_by_world(policy.groups[group].region.pixel_logits(images.float()), world, pools)
     valid = torch.arange(pools.shape[1])[None] < n_regions[:, None]
-    return masked_logits(logits, valid)
+    return policy.groups[group].region.logits(images.float(), valid, pools, world)
 
 
 def group_rows(data: dict[str, np.ndarray], prefix: str, agents: list[int]) -> np.ndarray:
     return np.flatnonzero(np.isin(data[f"{prefix}_agent"], agents))
 
 
-def clone(policy: TeamPolicy, data: dict[str, np.ndarray], pools: torch.Tensor, *, epochs: int, batch_size: int,
-          lr: float, seed: int, log: Optional[Callable[[str, float, int], None]] = None, step0: int = 0,
-          progress=None, epoch_fraction: float = 1.0, augment: tuple[str, ...] = ()) -> dict[str, float]:
+@dataclasses.dataclass(frozen=True)
+class CloneSettings:
+    """One cloning round: its epochs, minibatches, optimiser and draws."""
+
+    epochs: int
+    batch_size: int
+    lr: float  #: Adam's learning rate (a fresh optimiser per round)
+    seed: int  #: of the minibatches' (and the symmetries') generator
+    #: the step of the round's first epoch in the logged metrics (rounds log one after another)
+    step0: int = 0
+    #: an epoch visits a fresh random ``epoch_fraction`` of each group's and level's rows (1: all of
+    #: them), so an epoch over aggregated DAgger data can cost one round's worth of steps however
+    #: many rounds came before
+    epoch_fraction: float = 1.0
+    #: the levels (``"cell"``, ``"region"``) whose minibatches are cloned with each sample under one
+    #: of the square's eight symmetries, drawn per sample (:mod:`hmars_rl.envs.symmetry`); the
+    #: accuracies are then those on the transformed samples
+    augment: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        if not 0.0 < self.epoch_fraction <= 1.0:
+            raise ValueError(f"epoch_fraction: must lie in (0, 1], got {self.epoch_fraction}")
+        if not set(self.augment) <= {"cell", "region"}:
+            raise ValueError(f"augment: levels are 'cell' and 'region', got {tuple(self.augment)}")
+
+
+def clone(policy: TeamPolicy, data: dict[str, np.ndarray], pools: torch.Tensor, settings: CloneSettings, *,
+          log: Optional[Callable[[str, float, int], None]] = None,
+          on_epoch: Optional[Callable[[int], None]] = None) -> dict[str, float]:
     """Fit both levels of every group to the teacher's labels; returns the final training accuracies
     (over the rows each epoch visited).
 
-    ``log(tag, value, step)`` receives ``losses/<group>/bc_{cell,region}`` per epoch.
-
-    :param epoch_fraction: an epoch visits a fresh random ``epoch_fraction`` of each group's and
-        level's rows (1: all of them), so an epoch over aggregated DAgger data can cost one round's
-        worth of steps however many rounds came before.
-    :param augment: the levels (``"cell"``, ``"region"``) whose minibatches are cloned with each
-        sample under one of the square's eight symmetries, drawn per sample (:mod:`hmars_rl.envs.symmetry`); the
-        accuracies are then those on the transformed samples.
+    :param log: ``log(tag, value, step)`` receives ``losses/<group>/bc_{cell,region}`` and
+        ``charts/<group>/teacher_agreement_{cell,region}`` per epoch.
+    :param on_epoch: called with each epoch's step (``settings.step0 + epoch``) when it ends.
     """
-    if not 0.0 < epoch_fraction <= 1.0:
-        raise ValueError(f"epoch_fraction: must lie in (0, 1], got {epoch_fraction}")
-    if not set(augment) <= {"cell", "region"}:
-        raise ValueError(f"augment: levels are 'cell' and 'region', got {tuple(augment)}")
+    epochs, batch_size, seed = settings.epochs, settings.batch_size, settings.seed
+    step0, epoch_fraction, augment = settings.step0, settings.epoch_fraction, settings.augment
     gen = torch.Generator().manual_seed(seed)
-    opt = torch.optim.Adam(policy.parameters(), lr=lr)
+    opt = torch.optim.Adam(policy.parameters(), lr=settings.lr)
     tensors = {k: torch.from_numpy(v) for k, v in data.items()}
     turned_pools = transform_pools(pools) if "region" in augment else None
     acc: dict[str, float] = {}
@@ -95,6 +113,6 @@ def clone(policy: TeamPolicy, data: dict[str, np.ndarray], pools: torch.Tensor, 
                 if log is not None:
                     log(f"losses/{g}/bc_{level}", loss_sum / total, step0 + epoch)
                     log(f"charts/{g}/teacher_agreement_{level}", right / total, step0 + epoch)
-        if progress is not None:
-            progress.update(1)
+        if on_epoch is not None:
+            on_epoch(step0 + epoch)
     return acc
