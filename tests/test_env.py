@@ -306,7 +306,7 @@ def test_mates_goals_show_the_goals_of_the_other_agents_of_the_group(small_world
     core.reset(seed=0)
     n = small_world.finest.n_regions
     assert [core.agent_group[a] for a in range(core.A)] == ["drones", "drones", "humans", "humans"]
-    core.goal_region[0] = torch.tensor([0, n - 1, 1 % n, -1])
+    core.set_goals(torch.tensor([[0, n - 1, 1 % n, -1]]))
     got = core.mates_goals()[0].numpy()
     g = cfg.observation.global_size
     region = core.grid_view(core.region)[0].numpy()
@@ -333,7 +333,7 @@ def test_region_inputs_of_some_agents_are_their_rows_of_the_full_images(small_wo
     core = make_core(short_config(start="random"), 5, worlds=[small_world, make_world(seed=5)])
     core.reset(seed=1)
     run(core, 12)
-    core.goal_region.copy_(torch.randint(-1, 3, core.goal_region.shape, generator=torch.Generator().manual_seed(0)))
+    core.set_goals(torch.randint(-1, 3, core.goal_region.shape, generator=torch.Generator().manual_seed(0)))
     b, a = torch.tensor([4, 0, 0, 2, 4]), torch.tensor([1, 0, 3, 2, 3])  # env 1 and 3 absent, env 0 twice
     full = torch.cat(core.observe_images(), 2)
     assert torch.equal(core.region_inputs(b, a), full[b, a])
@@ -432,7 +432,7 @@ def test_goal_progress_channel_points_down_the_distance_field(small_world):
     core.reset(seed=3)
     assert float(core.observe_windows()[0][..., 5, :, :].abs().max()) == 0.0  # no goal yet
     goal = 2
-    core.goal_region[:] = goal
+    core.set_goals(torch.full_like(core.goal_region, goal))
     win = core.observe_windows()[0][:, :, 5]
     grid, r = small_world.grid, core.config.observation.window_radius
     d = distance_field(grid, np.flatnonzero(small_world.finest.region_of_cell == goal))
@@ -504,7 +504,7 @@ def test_mates_goals_from_the_region_images_equal_pooling_each_goal_indicator():
     core = make_core(cfg, 6, worlds=make_worlds(cfg, 3))
     core.reset(seed=5)
     gen = torch.Generator().manual_seed(0)
-    core.goal_region = torch.randint(-1, core.max_regions, (core.B, core.A), generator=gen)
+    core.set_goals(torch.randint(-1, core.max_regions, (core.B, core.A), generator=gen))
     region = core.region[:, : core.HW]
     goal = core.goal_region
     heading = ((region[:, None, :] == goal[:, :, None]) & (goal[:, :, None] >= 0)).float()
@@ -513,3 +513,17 @@ def test_mates_goals_from_the_region_images_equal_pooling_each_goal_indicator():
     expected = torch.einsum("ij,bjgh->bigh", core.mates, pooled)
     assert len(set(core.world_of_env.tolist())) > 1  # the table is indexed by each env's own map
     assert expected.sum() > 0 and torch.equal(core.mates_goals(), expected)
+
+
+def test_goals_enter_the_core_only_through_set_goals_which_checks_them(small_world):
+    core = make_core(short_config(), 2, worlds=[small_world])
+    core.reset(seed=0)
+    goals = torch.tensor([[0, 1, -1, 2], [3, -1, 0, 0]])
+    core.set_goals(goals)
+    assert torch.equal(core.goal_region, goals)
+    with pytest.raises(ValueError, match=r"shape \(1, 4\).*\(2, 4\)"):
+        core.set_goals(goals[:1])
+    with pytest.raises(ValueError, match="region ids"):
+        core.set_goals(torch.full_like(goals, core.max_regions))
+    core.reset(seed=1)
+    assert bool((core.goal_region == -1).all())  # a reset clears them

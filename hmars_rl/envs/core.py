@@ -290,6 +290,19 @@ class SearchCore:
         inside = (r >= 0) & (r < self.H) & (c >= 0) & (c < self.W)
         return torch.where(inside, r * self.W + c, torch.full_like(r, self.HW))
 
+    def set_goals(self, goals: torch.Tensor) -> None:
+        """The controller's input: each agent's goal region, ``(B, A)`` region ids of its env's
+        world, -1 for none. The window's goal channels and the regional ``mates_goals`` read it;
+        the simulator itself only clears it on reset.
+
+        :raises ValueError: a wrong shape or a region id outside ``[-1, max_regions)``.
+        """
+        if tuple(goals.shape) != tuple(self.goal_region.shape):
+            raise ValueError(f"set_goals: goals of shape {tuple(goals.shape)}, the core has {tuple(self.goal_region.shape)} (B, A)")
+        if bool(((goals < -1) | (goals >= self.max_regions)).any()):
+            raise ValueError(f"set_goals: region ids must lie in [-1, {self.max_regions}), got {goals.min().item()}..{goals.max().item()}")
+        self.goal_region.copy_(goals)
+
     def pos_flat(self) -> torch.Tensor:
         """(B, A) flat cell of every agent."""
         return self.pos[..., 0] * self.W + self.pos[..., 1]

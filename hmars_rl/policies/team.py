@@ -4,8 +4,8 @@ and the option logic that ties the two levels together in the simulator.
 **Options** (semi-MDP, DESIGN.md section 6): an agent's region choice is an option. A new one
 is decided when the agent has none, on *arrival* (it stands in its goal region, having
 started outside it), or on *timeout* (``option_timeout`` steps; choosing the current region,
-"stay", always ends this way). Between decisions the goal region is written to
-``core.goal_region``, which the cell policy sees through its window's goal channels.
+"stay", always ends this way). The goals go to the simulator through its one input for them,
+``core.set_goals``; the cell policy sees them through its window's goal channels.
 """
 
 from __future__ import annotations
@@ -115,7 +115,7 @@ class Options:
         self.goal = torch.where(due, goals, self.goal)
         self.start_region = torch.where(due, here, self.start_region)
         self.age = torch.where(due, torch.zeros_like(self.age), self.age)
-        self.core.goal_region.copy_(self.goal)
+        self.core.set_goals(self.goal)
 
     def tick(self) -> None:
         self.age += 1
@@ -123,7 +123,7 @@ class Options:
     def end(self, envs: torch.Tensor) -> None:
         """Forget the options of environments that were reset (``envs``: (B,) bool)."""
         self.goal[envs] = -1
-        self.core.goal_region.copy_(self.goal)
+        self.core.set_goals(self.goal)
 
 
 @dataclasses.dataclass

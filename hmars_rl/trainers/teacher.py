@@ -5,7 +5,7 @@ environment (one planner per environment: its region sums are incremental per be
 the step is recorded twice:
 
 - **cell samples** (every step, every agent): the window observed with the *teacher's* goal
-  region written to ``core.goal_region``, the action mask, the teacher's action;
+  region given to the core (``core.set_goals``), the action mask, the teacher's action;
 - **region samples** (one step in ``region_every``): the agent's ``global`` + ``regional``
   images (float16), its map, and the teacher's target region (its decision's
   ``target_region``; the region of the target cell in phases 1 and 3). The images are taken
@@ -76,7 +76,7 @@ def rollout(env_config: EnvConfig, map_offsets: list[int], n_envs: int, steps: i
             region["target"].append(goals[b, a].numpy())
             region["agent"].append(a.numpy())
             region["n_regions"].append(region_mask(core)[b].sum(1).numpy())
-        core.goal_region.copy_(goals)
+        core.set_goals(goals)
         window, mask = core.observe_windows()
         # The label is the action the simulator executes: a masked one (the teacher's lone defuse
         # under defuse.mask_idle) is a stay.
@@ -87,12 +87,12 @@ def rollout(env_config: EnvConfig, map_offsets: list[int], n_envs: int, steps: i
         cell["action"].append(teacher_action.numpy())
         action = teacher_action
         if ctl is not None:
-            core.goal_region.copy_(ctl.options.goal)  # the learner acts towards its own goals
+            core.set_goals(ctl.options.goal)  # the learner acts towards its own goals
             learner_action = ctl.act().action
             use_learner = torch.from_numpy(rng.random(n_envs) >= beta)[:, None]
             action = torch.where(use_learner, learner_action, teacher_action)
             # The goals held in the next state (its mates' goal channel) are the driver's.
-            core.goal_region.copy_(torch.where(use_learner, ctl.options.goal, goals))
+            core.set_goals(torch.where(use_learner, ctl.options.goal, goals))
         res = core.step(action)
         done = res.terminated | res.truncated
         if bool(done.any()):
