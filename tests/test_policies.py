@@ -279,3 +279,18 @@ def test_channels_last_convolutions_give_the_nchw_numbers():
         assert region.pixel_logits(images).is_contiguous()
         assert torch.allclose(region.pixel_logits(images), nchw_region, atol=1e-5)
         assert torch.allclose(cell(windows, torch.ones(6, 6)), nchw_cell, atol=1e-5)
+
+
+def test_a_critic_saved_with_the_old_pooling_layer_loads_with_the_same_tensors():
+    from hmars_rl.policies.critic import CentralCritic
+
+    saved = CentralCritic(7, [0, 1], 4, hidden=32)
+    old_layout = {(f"trunk.{int(k.split('.')[1]) + 1}.{k.split('.', 2)[2]}" if k.startswith("trunk.") else k): v
+                  for k, v in saved.state_dict().items()}
+    assert "trunk.1.weight" in old_layout and "trunk.0.weight" not in old_layout
+    fresh = CentralCritic(7, [0, 1], 4, hidden=32)
+    fresh.load_state_dict(old_layout)  # strict: every key found
+    for k, v in saved.state_dict().items():
+        assert torch.equal(fresh.state_dict()[k], v)
+    state = torch.rand(3, 7, 32, 32)
+    assert torch.equal(fresh(state), saved(state))

@@ -30,6 +30,18 @@ def pooled_state(state: torch.Tensor) -> torch.Tensor:
         *lead, state.shape[-3], POOLED_SIZE, POOLED_SIZE)
 
 
+def _trunk_without_pooling_layer(module, state_dict, prefix, *args) -> None:
+    """Read a state dict saved while the trunk began with a parameterless pooling layer (its
+    convolutions at ``trunk.1`` and ``trunk.3``, its linear layer at ``trunk.6``): the same
+    tensors, one index lower."""
+    first = state_dict.get(f"{prefix}trunk.1.weight")
+    if first is None or first.dim() != 4:
+        return
+    for key in [k for k in state_dict if k.startswith(f"{prefix}trunk.")]:
+        index, rest = key[len(f"{prefix}trunk."):].split(".", 1)
+        state_dict[f"{prefix}trunk.{int(index) - 1}.{rest}"] = state_dict.pop(key)
+
+
 class CentralCritic(nn.Module):
     """State trunk + per-agent head.
 
@@ -42,7 +54,6 @@ class CentralCritic(nn.Module):
     def __init__(self, state_channels: int, agent_ids: list[int], n_team: int, hidden: int = 128):
         super().__init__()
         self.trunk = nn.Sequential(
-            nn.AdaptiveAvgPool2d(POOLED_SIZE),
             nn.Conv2d(state_channels, 16, 3, stride=2, padding=1), nn.ReLU(),
             nn.Conv2d(16, 32, 3, stride=2, padding=1), nn.ReLU(),
             nn.Flatten(), nn.Linear(32 * 4 * 4, hidden), nn.ReLU(),
@@ -50,10 +61,11 @@ class CentralCritic(nn.Module):
         self.head = nn.Sequential(nn.Linear(hidden + n_team, 64), nn.ReLU(), nn.Linear(64, 1))
         ids = torch.eye(n_team)[torch.as_tensor(agent_ids, dtype=torch.long)]
         self.register_buffer("ids", ids, persistent=False)
+        self.register_load_state_dict_pre_hook(_trunk_without_pooling_layer)
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:
         """(N, C, G, G) -> (N, n_agents, 1) values of the group's agents."""
-        feat = self.trunk[1:](pooled_state(state))  # trunk[0] is the same pooling
+        feat = self.trunk(pooled_state(state))
         n, a = feat.shape[0], self.ids.shape[0]
         both = torch.cat([feat[:, None].expand(n, a, feat.shape[1]), self.ids[None].expand(n, a, -1)], -1)
         return self.head(both)
