@@ -15,12 +15,12 @@ from hmars_rl.config import check, fld, from_dict, load_yaml
 from hmars_rl.envs.config import EnvConfig
 from hmars_rl.errors import ConfigError
 from hmars_rl.evaluation.evaluate import evaluate, format_seeds_table, format_table
-from hmars_rl.policies.checkpoint import load_checkpoint
 from hmars_rl.guidance.config import GuidanceConfig
+from hmars_rl.policies.checkpoint import load_checkpoint
 from hmars_rl.study.runner import StudyConfig
+from hmars_rl.trainers.callbacks import Callback
 from hmars_rl.trainers.collectors import ensure_ray
 from hmars_rl.trainers.config import TrainConfig
-from hmars_rl.trainers.callbacks import Callback
 from hmars_rl.trainers.trainer import RunOptions, Trainer
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.yaml"

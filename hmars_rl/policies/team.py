@@ -20,10 +20,9 @@ from torch import nn
 from hmars_rl.envs.config import GROUPS
 from hmars_rl.envs.core import SearchCore
 from hmars_rl.policies.cell import CellPolicy
+from hmars_rl.policies.config import PolicyConfig
 from hmars_rl.policies.critic import CentralCritic
 from hmars_rl.policies.region import RegionPolicy, region_pool_matrix
-from hmars_rl.policies.config import PolicyConfig
-
 
 
 @dataclasses.dataclass(frozen=True)

@@ -40,7 +40,11 @@ from typing import Any, Optional
 
 import torch
 
-from hmars_rl.errors import ConfigError
+from hmars_rl.envs.core import SearchCore
+from hmars_rl.envs.factory import make_worlds
+from hmars_rl.errors import CheckpointError, ConfigError
+from hmars_rl.policies.checkpoint import build_policy, spec_from_dict
+from hmars_rl.policies.team import TeamController, region_mask
 
 #: Worker k's seed is ``seed + WORKER_SEED_STRIDE * k``.
 WORKER_SEED_STRIDE = 10_007
@@ -92,7 +96,6 @@ def weights_digest(module: torch.nn.Module) -> str:
 
 def collect(ctl, steps: int, stats: dict) -> Rollout:
     """Run ``steps`` steps of every environment of ``ctl.core`` (resetting finished ones)."""
-    from hmars_rl.policies.team import region_mask
 
     core = ctl.core
     keep: dict[str, list] = {k: [] for k in _PER_ENV}
@@ -154,16 +157,11 @@ class RolloutWorker:
     """
 
     def __init__(self, job: CollectionJob, n_envs: int, index: int = 0, *, policy=None, core=None):
-        from hmars_rl.policies.team import TeamController
-
         if core is None:
-            from hmars_rl.envs.core import SearchCore
-            from hmars_rl.envs.factory import make_worlds
 
             torch.set_num_threads(1)  # one core per collector: the learner and the other workers have the rest
             core = SearchCore(job.env_cfg, make_worlds(job.env_cfg, job.train_maps), n_envs)
         if policy is None:
-            from hmars_rl.policies.checkpoint import build_policy, spec_from_dict
 
             policy = build_policy(spec_from_dict(job.spec), job.policy_cfg, job.seed)
         self.index, self.core, self.policy, self.steps = index, core, policy, job.steps
@@ -316,8 +314,6 @@ class Collector:
         return {"backend": self.backend, "workers": self._call_all("state_dict", [()] * len(self.workers))}
 
     def load_state_dict(self, state: dict) -> None:
-        from hmars_rl.errors import CheckpointError
-
         have = (state.get("backend"), len(state.get("workers", [])))
         if have != (self.backend, len(self.workers)):
             raise CheckpointError(f"the checkpoint's collectors (backend {have[0]!r}, {have[1]} workers) differ from "

@@ -31,6 +31,11 @@ import numpy as np
 import torch
 
 from hmars_rl.envs.config import EnvConfig
+from hmars_rl.envs.core import SearchCore
+from hmars_rl.envs.factory import build_grid, build_world
+from hmars_rl.envs.view import planner_view
+from hmars_rl.planning import make_planner
+from hmars_rl.policies.team import TeamController, TeamPolicy, agent_regions, region_mask
 
 
 def _teacher_regions(decisions: list[dict], core, here: torch.Tensor) -> torch.Tensor:
@@ -47,11 +52,6 @@ def _teacher_regions(decisions: list[dict], core, here: torch.Tensor) -> torch.T
 def rollout(env_config: EnvConfig, map_offsets: list[int], n_envs: int, steps: int, seed: int, region_every: int,
             learner: Optional[dict] = None, beta: float = 1.0) -> dict[str, np.ndarray]:
     """One teacher rollout (a worker's job); ``learner``: the state dict and config of a TeamPolicy."""
-    from hmars_rl.envs.core import SearchCore
-    from hmars_rl.envs.factory import build_grid, build_world
-    from hmars_rl.envs.view import planner_view
-    from hmars_rl.planning import make_planner
-    from hmars_rl.policies.team import TeamController, agent_regions, region_mask
 
     torch.set_num_threads(1)
     worlds = [build_world(build_grid(env_config.map, seed_offset=o), env_config.hierarchy) for o in map_offsets]
@@ -111,7 +111,6 @@ def rollout(env_config: EnvConfig, map_offsets: list[int], n_envs: int, steps: i
 
 def _learner(blob: dict):
     """The learner's TeamPolicy from its spec, config and state dict."""
-    from hmars_rl.policies.team import TeamPolicy
 
     policy = TeamPolicy(blob["spec"], blob["cfg"])
     policy.load_state_dict(blob["state"])

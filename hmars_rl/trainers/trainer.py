@@ -36,11 +36,15 @@ from typing import Any, Callable, Iterable, Optional
 import torch
 
 from hmars_rl.config import dump_yaml, to_dict
+from hmars_rl.envs.core import SearchCore
+from hmars_rl.envs.factory import make_worlds
 from hmars_rl.errors import ConfigError
 from hmars_rl.policies.checkpoint import build_policy, team_payload
+from hmars_rl.policies.team import TeamSpec, region_pools
 from hmars_rl.trainers.callbacks import Callback, CallbackList, default_callbacks
 from hmars_rl.trainers.collectors import CollectionJob, make_collector
 from hmars_rl.trainers.config import TrainConfig
+from hmars_rl.trainers.imitation import Imitation
 from hmars_rl.trainers.mappo import MAPPO
 from hmars_rl.trainers.run import RunFolder, check_resumable
 
@@ -126,10 +130,6 @@ class Trainer:
             torch.set_flush_denormal(False)  # a process-wide CPU mode: give it back to the caller
 
     def _run(self) -> dict[str, Any]:
-        from hmars_rl.envs.core import SearchCore
-        from hmars_rl.envs.factory import make_worlds
-        from hmars_rl.policies.team import TeamSpec
-
         cfg, opts = self.train, self.options
         self.run_folder.claim(resume=opts.resume, overwrite=opts.overwrite)
         self.core = SearchCore(self.env, make_worlds(self.env, cfg.train_maps), cfg.ppo.envs)
@@ -161,9 +161,6 @@ class Trainer:
         return saved
 
     def _imitation(self) -> None:
-        from hmars_rl.policies.team import region_pools
-        from hmars_rl.trainers.imitation import Imitation
-
         self.callbacks.on_phase_start(self, "imitation")
         out = Imitation(self.env, self.train, region_pools(self.core)).run(
             self.policy, self.log, lambda epoch: self.callbacks.on_epoch_end(self, epoch))
