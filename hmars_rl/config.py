@@ -6,11 +6,17 @@ wrong types with an error naming the dotted field path and the value; :func:`to_
 goes back, so YAML round-trips. Each dataclass may define ``validate()``, called after
 construction, that raises :class:`~hmars_rl.errors.ConfigError` naming the values that
 conflict.
+
+Every number is checked once, here, whatever config it belongs to: a float must be finite
+and at most :data:`FLOAT_LIMIT` in magnitude (a larger weight or scale is a typo, and times the
+steps of an episode it overflows), an integer must fit in 64 bits. A YAML file must be UTF-8
+text whose top level is a mapping without repeated keys.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from pathlib import Path
@@ -21,6 +27,12 @@ import yaml
 from hmars_rl.errors import ConfigError
 
 T = TypeVar("T")
+
+#: The largest magnitude of a config float: 1e9 (a weight, rate or scale beyond it is a typo;
+#: 1e9 times any step count still fits a float32 return).
+FLOAT_LIMIT = 1e9
+#: The largest magnitude of a config integer: what a torch/numpy int64 holds.
+INT_LIMIT = 2**63 - 1
 
 
 def fld(default: Any, doc: str) -> Any:
@@ -91,17 +103,40 @@ def _convert(tp: Any, value: Any, path: str) -> Any:
         return value
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{path}: expected an integer, got {value!r}")
+            raise ConfigError(f"{path}: expected an integer, got {_short(value)}")
+        check(abs(value) <= INT_LIMIT, f"{path}: {value} does not fit in 64 bits")
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{path}: expected a number, got {value!r}")
+            raise ConfigError(f"{path}: expected a number, got {_short(value)}" + _as_text_hint(value))
+        check_finite(value, path)
         return float(value)
     if tp is str:
         if not isinstance(value, str):
             raise ConfigError(f"{path}: expected a string, got {value!r}")
         return value
     raise TypeError(f"unsupported config annotation {tp!r} at {path}")  # a bug, not a user error
+
+
+def _short(value: Any, limit: int = 80) -> str:
+    """``repr(value)``, cut to ``limit`` characters (a whole file may land in a message)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _as_text_hint(value: Any) -> str:
+    """Why a number-looking string is one: YAML 1.1 reads ``1e-5`` and ``1.0e5`` as text."""
+    try:
+        float(value)
+    except (TypeError, ValueError):
+        return ""
+    return " (a string: YAML reads an exponent as text unless the number has a dot and the exponent a sign, e.g. 1.0e+5)"
+
+
+def check_finite(value: float, path: str) -> None:
+    """ConfigError unless ``value`` is finite and at most :data:`FLOAT_LIMIT` in magnitude."""
+    check(math.isfinite(value), f"{path}: must be a finite number, got {value!r}")
+    check(abs(value) <= FLOAT_LIMIT, f"{path}: {value!r} is out of range (the limit is {FLOAT_LIMIT:g} in magnitude)")
 
 
 def _field_default(f: dataclasses.Field) -> Any:
@@ -123,9 +158,9 @@ def _join(path: str, key: str) -> str:
 
 def from_dict(cls: type[T], data: dict[str, Any] | None, path: str = "") -> T:
     """Build the dataclass ``cls`` from ``data``; unknown keys and wrong types raise ConfigError."""
-    data = data or {}
+    data = {} if data is None else data
     if not isinstance(data, dict):
-        raise ConfigError(f"{path or 'config'}: expected a mapping, got {data!r}")
+        raise ConfigError(f"{path or 'config'}: expected a mapping of {cls.__name__} fields, got {_short(data)}")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)
@@ -165,16 +200,48 @@ def to_dict(obj: Any) -> Any:
 def load_yaml(cls: type[T], path: str | Path) -> T:
     """Read a YAML file into the config dataclass ``cls`` (errors name the file)."""
     path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"{path}: is a folder, not a config file")
     if not path.is_file():
         raise ConfigError(f"{path}: config file not found")
     try:
-        data = yaml.safe_load(path.read_text())
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not a YAML text file (byte {exc.object[exc.start]:#04x} at offset "
+                          f"{exc.start} is not UTF-8)") from None
+    try:
+        data = yaml.load(text, Loader=_UniqueKeyLoader)
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc})".replace("\n", " ")) from None
+        raise ConfigError(f"{path}: not valid YAML ({' '.join(str(exc).split())})") from None
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
     try:
         return from_dict(cls, data)
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from None
+
+
+def _node_text(node: yaml.Node) -> str:
+    """A YAML value as the message names it: the text and its line."""
+    text = repr(node.value) if isinstance(node, yaml.ScalarNode) else f"a {node.id}"
+    return f"{text} (line {node.start_mark.line + 1})"
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """The safe loader, refusing a key given twice in one mapping (YAML would keep the last)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen: dict = {}
+        for key_node, value_node in node.value:
+            key = self.construct_object(key_node, deep=True)
+            try:
+                repeated = key in seen
+            except TypeError:  # an unhashable key: the base loader says so
+                break
+            if repeated:
+                raise ConfigError(f"key {key!r} given twice: {_node_text(seen[key])} and {_node_text(value_node)}")
+            seen[key] = value_node
+        return super().construct_mapping(node, deep=deep)
 
 
 def dump_yaml(obj: Any, path: str | Path | None = None) -> str:

@@ -89,6 +89,8 @@ class GroupConfig:
         check(self.confirm_radius >= 0, f"{at('confirm_radius')}: must be >= 0, got {self.confirm_radius}")
         check_probability(self.pd, at("pd"))
         check_probability(self.pfa, at("pfa"))
+        check(self.pfa <= self.pd, f"{at('pfa')}: the false-alarm rate {self.pfa} is above the detection probability "
+                                   f"pd {self.pd}: a positive reading would count against a mine")
 
 
 def _drones() -> GroupConfig:
