@@ -27,6 +27,7 @@ from hmars_rl.world import World
 from hmars_rl.world import belief as bel
 from hmars_rl.world.grid import MOVES, n_moves, step_is_legal
 from hmars_rl.world.maps import load_image
+from hmars_rl.world.memory import CORE_BYTES_PER_CELL, DISTANCE_BYTES, ENV_BYTES_PER_CELL, check_memory
 
 
 @dataclasses.dataclass(frozen=True)
@@ -145,6 +146,9 @@ class SearchCore:
         shapes = {w.grid.shape for w in worlds}
         if len(shapes) != 1:
             raise ConfigError(f"worlds: all maps of a batch must have one shape, got {sorted(shapes)}")
+        (h, w), = shapes
+        check_memory(f"{batch_size} simulator(s) on {len(worlds)} {h}x{w} map(s)",
+                     h * w * (len(worlds) * CORE_BYTES_PER_CELL + batch_size * ENV_BYTES_PER_CELL))
         self.config = config
         self.worlds = list(worlds)
         self.B = batch_size
@@ -223,6 +227,8 @@ class SearchCore:
         a 64x64 map, 2 s for a 256x256 one).
         """
         if self._goal_dist is None:
+            check_memory(f"the goal-distance table of {len(self.worlds)} {self.H}x{self.W} map(s)",
+                         len(self.worlds) * self.max_regions * self.HW * 4)
             table = np.full((len(self.worlds) * self.max_regions + 1, self.HW + 1), np.inf, dtype=np.float32)
             for wi, w in enumerate(self.worlds):
                 flat = w.grid.cells[:, 0] * self.W + w.grid.cells[:, 1]

@@ -14,6 +14,7 @@ from hmars_rl.world.generators import generate
 from hmars_rl.world.grid import GridMap
 from hmars_rl.world.hierarchy import build_hierarchy
 from hmars_rl.world.maps import load_map
+from hmars_rl.world.memory import MAP_BYTES_PER_CELL, check_memory
 
 
 def default_cache_dir() -> Path:
@@ -28,6 +29,7 @@ def build_grid(cfg: MapConfig, *, seed_offset: int = 0) -> GridMap:
 
         return load_map(cfg.name, maps_dir=cfg.maps_dir, cell_size_m=cfg.cell_size_m, connectivity=cfg.connectivity)
 
+    check_memory(f"a {cfg.height}x{cfg.width} map", cfg.height * cfg.width * MAP_BYTES_PER_CELL)
     return generate(cfg.generator, cfg.height, cfg.width, seed=cfg.seed + seed_offset, cell_size_m=cfg.cell_size_m,
                     connectivity=cfg.connectivity, **cfg.params)
 

@@ -19,11 +19,12 @@ import torch
 
 from hmars_rl.envs.config import EnvConfig
 from hmars_rl.envs.core import SearchCore
-from hmars_rl.envs.factory import make_core
+from hmars_rl.envs.factory import build_grid, make_core, make_worlds
 from hmars_rl.envs.view import PlannerView, planner_view
 from hmars_rl.humans.follower import FollowerHuman
 from hmars_rl.planning.base import Decision, Planner, make_planner
 from hmars_rl.world import World
+from hmars_rl.world.memory import EPISODE_BYTES_PER_CELL, check_memory
 
 
 @dataclasses.dataclass
@@ -76,7 +77,13 @@ def make_episode(env_config: EnvConfig, planner: str, *, world: Optional[World] 
     """
     changes = {k: v for k, v in (("seed", seed), ("max_steps", max_steps)) if v is not None}
     cfg = dataclasses.replace(env_config, **changes) if changes else env_config
-    core = SearchCore(cfg, [world], 1) if world is not None else make_core(cfg, 1)
+    if world is None:
+        grid = build_grid(cfg.map)
+        check_memory(f"an episode on the {grid.height}x{grid.width} map {grid.name}",
+                     grid.height * grid.width * EPISODE_BYTES_PER_CELL)
+        core = make_core(cfg, 1, worlds=make_worlds(cfg, grid=grid))
+    else:
+        core = SearchCore(cfg, [world], 1)
     chosen = make_planner(planner, cfg, **(planner_params or {}))
     if hasattr(chosen, "attach"):
         chosen.attach(core, 0)

@@ -8,6 +8,7 @@ import functools
 import numpy as np
 
 from hmars_rl.world.grid import GridMap
+from hmars_rl.world.memory import DISTANCE_BYTES, check_memory
 from hmars_rl.world.paths import distance_field
 
 
@@ -32,6 +33,8 @@ class World:
         """
 
         reg = self.finest.region_of_cell
+        check_memory(f"the region distances of map {self.grid.name} ({self.finest.n_regions} regions, "
+                     f"{self.grid.n_free} cells)", self.finest.n_regions * self.grid.n_free * DISTANCE_BYTES)
         return np.stack([distance_field(self.grid, np.flatnonzero(reg == k))
                          for k in range(self.finest.n_regions)]).astype(np.float32)
 

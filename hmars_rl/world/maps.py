@@ -18,6 +18,7 @@ import numpy as np
 
 from hmars_rl.errors import MapError
 from hmars_rl.world.grid import GridMap
+from hmars_rl.world.memory import MAP_BYTES_PER_CELL, check_memory
 
 #: Moving AI legend: '.' and 'G' passable; '@', 'O' out of bounds; 'T' trees; 'S' swamp;
 #: 'W' water. Only '.' and 'G' are searchable on foot. ASCII grids also take '#' and ' '.
@@ -172,7 +173,10 @@ def load_map(
     suffix = path.suffix.lower()
     if suffix in (".png", ".npy"):
         free = load_image(path)
+        check_memory(f"map {path} ({free.shape[0]}x{free.shape[1]})", free.size * MAP_BYTES_PER_CELL)
     else:
+        # A text map holds one character per cell: its size bounds the cells before it is read.
+        check_memory(f"map {path} ({path.stat().st_size:,} bytes)", path.stat().st_size * MAP_BYTES_PER_CELL)
         try:
             text = path.read_text()
         except UnicodeDecodeError:
