@@ -14,7 +14,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import dataclasses
 import time
-from typing import Optional, Sequence
+from typing import Callable, Optional, Sequence
 
 import numpy as np
 
@@ -107,7 +107,8 @@ def compare_to_first(episodes: list[dict], checkpoints: Sequence[str]) -> dict:
 def evaluate(env_config: EnvConfig, checkpoint: str | Sequence[str], *, maps: Optional[Sequence[str]] = None,
              n_maps: int = 50, heldout_seed: int = 100000, steps: int = 300, planners: Sequence[str] = EVAL_PLANNERS,
              workers: int = 2, greedy: bool = False, temperature: float = 1.0,
-             region_temperature: Optional[float] = None, repeats: int = 1, progress: bool = True) -> dict:
+             region_temperature: Optional[float] = None, repeats: int = 1, progress: bool = True,
+             on_episode: Optional[Callable[[dict], None]] = None) -> dict:
     """Evaluate ``checkpoint`` on named maps (``maps``, one episode each per seed 0..n_maps-1) or on
     ``n_maps`` held-out procedural maps (map seeds ``heldout_seed + i``, episode seeds
     ``i + n_maps * j`` for ``j < repeats``: other mines and choices on the same map).
@@ -124,6 +125,8 @@ def evaluate(env_config: EnvConfig, checkpoint: str | Sequence[str], *, maps: Op
         greedy).
     :param repeats: episodes per procedural map; the ratios' bootstrap resamples maps, each with
         all its episodes, and the paired differences' interval is over maps.
+    :param on_episode: called with each episode's record as it finishes, in order (e.g. to keep
+        it on disk before the whole evaluation is done).
     """
     from tqdm import tqdm
 
@@ -142,11 +145,14 @@ def evaluate(env_config: EnvConfig, checkpoint: str | Sequence[str], *, maps: Op
     t = 0.0 if greedy else float(temperature)
     rt = None if greedy or region_temperature is None else float(region_temperature)
     jobs = [(env, m, off, p, s, steps, c, t, rt) for env, m, off, s in episodes for p, c in runs]
+    played = []
     with cf.ProcessPoolExecutor(max_workers=workers) as pool:
-        played = list(tqdm(pool.map(_episode, jobs), total=len(jobs), desc="eval", disable=not progress))
-    for job, ep in zip(jobs, played):
-        ep["checkpoint"] = job[6] if job[3] == "learned" else None
-        ep["unit"] = f"{ep['map']}#{ep['seed']}" if maps else ep["map"]
+        for job, ep in zip(jobs, tqdm(pool.map(_episode, jobs), total=len(jobs), desc="eval", disable=not progress)):
+            ep["checkpoint"] = job[6] if job[3] == "learned" else None
+            ep["unit"] = f"{ep['map']}#{ep['seed']}" if maps else ep["map"]
+            played.append(ep)
+            if on_episode is not None:
+                on_episode(ep)
     # the learned team's sampling, so that files of one checkpoint at several temperatures say which is which
     head = {"steps": steps, "sampling": {"temperature": t, "region_temperature": t if rt is None else rt}}
     if len(checkpoints) == 1:
