@@ -222,11 +222,9 @@ def test_only_seeds_of_one_config_get_a_mean_across_seeds(sweep, tmp_path):
 def test_bad_seed_lists_are_refused_by_the_cli(capsys):
     from hmars_rl.cli import main
 
-    for bad in ("0,a", "1,1"):
-        with pytest.raises(SystemExit) as exc:
-            main(["train", "--seeds", bad])
-        assert exc.value.code == 2
-        assert "--seeds" in capsys.readouterr().err
+    for bad in ("0,a", "1,1", "-1"):
+        assert main(["train", "--seeds", bad]) == 2
+        assert capsys.readouterr().err.startswith("hmars: error: --seeds:")
 
 
 def test_cli_collector_flags_are_validated_like_the_config(capsys):

@@ -548,7 +548,7 @@ def test_guide_command_writes_messages_minimaps_and_fig2(small_config, tmp_path)
     (["--type", "7"], "--type: unknown descriptive type 7"),
     (["--stream", "human_5=both"], "guidance.streams[0].human: 'human_5' is not a human"),
     (["--stream", "human_0"], "--stream: expected HUMAN=MODALITY[,TYPE]"),
-    (["--humans", "0"], "--humans: guidance needs at least 1 human"),
+    (["--humans", "0"], "--humans: must be >= 1, got 0"),
     (["--humans", "1"], "defuse.mode: 'dyadic' needs 2 agents"),
     (["--compliance", "2"], "--compliance: must lie in [0, 1]"),
 ])

@@ -6,13 +6,14 @@ import argparse
 
 from hmars_rl.errors import HmarsError
 
-from hmars_rl.cli.common import add_common, write_json
+from hmars_rl.cli.common import add_common, check_outputs, positive_float, positive_int, write_json
 
 
 
 DEFAULT_ENV_MAPS = ["procedural64", "Boston_0_256"]
 
 def run(args: argparse.Namespace) -> int:
+    check_outputs(args, files=("json", "plot"))
     if args.threads is not None:
         import torch
 
@@ -48,21 +49,21 @@ def add_parser(sub) -> None:
     p = sub.add_parser("bench", help="benchmarks (results with --json)")
     p.add_argument("what", choices=["env", "planners", "task"],
                    help="env: simulator throughput; planners: replan time vs map size; task: targets found per planner")
-    p.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 64, 256, 1024])
+    p.add_argument("--batch-sizes", type=positive_int, nargs="+", default=[1, 64, 256, 1024])
     p.add_argument("--maps", nargs="+", default=DEFAULT_ENV_MAPS,
                    help="env: procedural64 and/or named maps; planners: grid9x5 random32 random100 city200 and named maps")
-    p.add_argument("--replans", type=int, default=20, help="planners: timed replans per map")
-    p.add_argument("--cap-s", type=float, default=30.0, help="planners: skip a planner after a replan slower than this")
+    p.add_argument("--replans", type=positive_int, default=20, help="planners: timed replans per map")
+    p.add_argument("--cap-s", type=positive_float, default=30.0, help="planners: skip a planner after a replan slower than this")
     p.add_argument("--plot", default=None, metavar="PNG", help="planners: write the log-log plot")
-    p.add_argument("--seeds", type=int, default=20, help="task: seeds per planner and map")
+    p.add_argument("--seeds", type=positive_int, default=20, help="task: seeds per planner and map")
     p.add_argument("--planners", nargs="+", default=None,
                    help="planners, task: planners to compare (default: all; task: oracle first)")
-    p.add_argument("--planner-budget-s", type=float, default=900.0,
+    p.add_argument("--planner-budget-s", type=positive_float, default=900.0,
                    help="task: a planner slower than this per map runs on fewer seeds (reported)")
-    p.add_argument("--steps", type=int, default=200, help="env: timed steps per repeat; task: steps per episode (the time budget)")
-    p.add_argument("--repeats", type=int, default=5, help="repeats (the median is reported)")
-    p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's choice)")
-    p.add_argument("--workers", type=int, default=2, help="task: worker processes")
+    p.add_argument("--steps", type=positive_int, default=200, help="env: timed steps per repeat; task: steps per episode (the time budget)")
+    p.add_argument("--repeats", type=positive_int, default=5, help="repeats (the median is reported)")
+    p.add_argument("--threads", type=positive_int, default=None, help="torch intra-op threads (default: torch's choice)")
+    p.add_argument("--workers", type=positive_int, default=2, help="task: worker processes")
     p.add_argument("--quiet", action="store_true")
     add_common(p)
     p.set_defaults(func=run)

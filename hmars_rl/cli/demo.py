@@ -11,7 +11,7 @@ from tqdm import tqdm
 
 from hmars_rl.envs.core import sample_legal_actions
 from hmars_rl.envs.factory import build_grid, build_world, check_start_cells
-from hmars_rl.cli.common import add_common, env_config_for_map, write_json
+from hmars_rl.cli.common import add_common, check_output_dir, check_outputs, env_config_for_map, positive_int, write_json
 from hmars_rl.experiment import ExperimentConfig
 
 
@@ -76,12 +76,14 @@ def run_demo(cfg: ExperimentConfig, *, progress: bool = True) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_outputs(args, files=("json",), folders=("out",))
     cfg = env_config_for_map(args)
     if args.out:
         cfg.demo.out = args.out
     if args.steps is not None:
         cfg.demo.steps = args.steps
     cfg.demo.validate()
+    check_output_dir(cfg.demo.out, "demo.out")
     summary = run_demo(cfg, progress=not args.quiet)
     write_json(args.json or str(Path(cfg.demo.out) / "summary.json"), summary)
     return 0
@@ -91,7 +93,7 @@ def add_parser(sub) -> None:
     p = sub.add_parser("demo", help="the main job for now: map, partition, batched random simulation, pictures")
     p.add_argument("--map", default=None, help="a named/file map instead of the config's procedural one")
     p.add_argument("--out", default=None, help="output folder (default: demo.out of the config)")
-    p.add_argument("--steps", type=int, default=None, help="steps to simulate")
+    p.add_argument("--steps", type=positive_int, default=None, help="steps to simulate")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_common(p)
     p.set_defaults(func=run)

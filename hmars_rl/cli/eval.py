@@ -7,7 +7,7 @@ import dataclasses
 
 from hmars_rl.errors import ConfigError
 
-from hmars_rl.cli.common import add_common, write_json
+from hmars_rl.cli.common import PartialJsonl, add_common, check_outputs, positive_float, positive_int, write_json
 
 
 
@@ -17,6 +17,7 @@ def run(args: argparse.Namespace) -> int:
     from hmars_rl.experiment import why_not_seeds
     from hmars_rl.policies.checkpoint import env_of_checkpoint
 
+    check_outputs(args)
     envs = [env_of_checkpoint(c) for c in args.checkpoint]
     for c, e in zip(args.checkpoint[1:], envs[1:]):
         if e != envs[0]:
@@ -27,10 +28,11 @@ def run(args: argparse.Namespace) -> int:
         env.map = dataclasses.replace(env.map, maps_dir=args.maps_dir)
     ev = load_config(args.config).train.eval if args.config else None
     steps = args.steps or (ev.steps if ev else 300)
+    partial = PartialJsonl(args.json)  # each episode as it finishes: a crash keeps them
     report = evaluate(env, args.checkpoint, maps=args.map, n_maps=args.episodes, steps=steps,
                       heldout_seed=ev.heldout_seed if ev else 100000, workers=args.workers, greedy=args.greedy,
                       temperature=args.temperature, region_temperature=args.region_temperature, repeats=args.repeats,
-                      planners=args.planners, progress=not args.quiet)
+                      planners=args.planners, progress=not args.quiet, on_episode=partial)
     if report["summary"]:
         print(format_table(report["summary"]))
     if "across_seeds" in report:
@@ -40,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
         print(format_seeds_table(report["per_seed"], report["across_seeds"], not_seeds))
         print(format_comparison(args.checkpoint[0], report["versus_first"]))
     write_json(args.json, report)
+    partial.done()
     return 0
 
 
@@ -50,19 +53,21 @@ def add_parser(sub) -> None:
                         "compared with the first, pair by pair on the same episodes")
     p.add_argument("--map", nargs="+", default=None,
                    help="named maps (default: held-out procedural maps like the training ones)")
-    p.add_argument("--episodes", type=int, default=50, help="episodes (maps, or seeds per named map)")
-    p.add_argument("--repeats", type=int, default=1,
+    p.add_argument("--episodes", type=positive_int, default=50, help="episodes (maps, or seeds per named map)")
+    p.add_argument("--repeats", type=positive_int, default=1,
                    help="episodes per held-out procedural map (other mines each time; tighter paired comparisons)")
-    p.add_argument("--steps", type=int, default=None, help="time budget per episode (default: train.eval.steps)")
-    p.add_argument("--workers", type=int, default=2, help="worker processes")
+    p.add_argument("--steps", type=positive_int, default=None, help="time budget per episode (default: train.eval.steps)")
+    p.add_argument("--workers", type=positive_int, default=2, help="worker processes")
     p.add_argument("--greedy", action="store_true",
                    help="the learned team takes its most probable choices (default: sampled, seeded per episode)")
-    p.add_argument("--temperature", type=float, default=1.0,
+    p.add_argument("--temperature", type=positive_float, default=1.0,
                    help="temperature of the learned team's sampled choices (default 1: the policy as trained)")
-    p.add_argument("--region-temperature", type=float, default=None,
+    p.add_argument("--region-temperature", type=positive_float, default=None,
                    help="temperature of its region choices alone (default: --temperature)")
     p.add_argument("--planners", nargs="+", default=["learned", "hmars", "oracle"],
                    help="what to play: learned (the checkpoint) and any tabular planner")
     p.add_argument("--quiet", action="store_true")
+    p.epilog = ("With --json PATH, every episode is appended to PATH.partial.jsonl as it finishes; "
+                "the file is removed once PATH is written.")
     add_common(p)
     p.set_defaults(func=run)

@@ -5,11 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 
-from hmars_rl.cli.common import add_common, write_json
+from hmars_rl.cli.common import add_common, check_outputs, write_json
 
 
 
 def run(args: argparse.Namespace) -> int:
+    check_outputs(args, files=("json",), folders=("out",))
     from hmars_rl.export.onnx_export import export_checkpoint
 
     summary = export_checkpoint(args.checkpoint, args.out, map_name=args.map, maps_dir=args.maps_dir)

@@ -14,7 +14,8 @@ import dataclasses
 import json
 from pathlib import Path
 
-from hmars_rl.cli.common import add_common, env_config_for_map, write_json
+from hmars_rl.cli.common import (add_common, check_outputs, env_config_for_map, nonneg_float, nonneg_int, positive_int,
+                                 probability, write_json)
 from hmars_rl.errors import ConfigError
 
 
@@ -24,29 +25,29 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--map", default=None, help="a named/file map instead of the config's procedural one")
     p.add_argument("--planner", default="hmars", help="the planner whose decisions are turned into guidance")
     p.add_argument("--checkpoint", default=None, help="with --planner learned: the trained team (e.g. checkpoints/default.pt)")
-    p.add_argument("--humans", type=int, default=None, help="humans in the team (default: env.humans.count)")
+    p.add_argument("--humans", type=positive_int, default=None, help="humans in the team (default: env.humans.count)")
     p.add_argument("--out", default="out/guide", help="output folder (default out/guide)")
-    p.add_argument("--seed", type=int, default=None, help="episode seed (compare: the first seed)")
-    p.add_argument("--steps", type=int, default=None, help="steps per episode (default: env.max_steps; compare: 200)")
+    p.add_argument("--seed", type=nonneg_int, default=None, help="episode seed (compare: the first seed)")
+    p.add_argument("--steps", type=positive_int, default=None, help="steps per episode (default: env.max_steps; compare: 200)")
     p.add_argument("--guidance", default=None, metavar="YAML", help="a guidance config file (docs/GUIDANCE.md)")
     p.add_argument("--modality", default=None, help="every stream's modality: prescriptive, descriptive, both, dynamic")
     p.add_argument("--type", dest="heatmap", default=None,
                    help="every stream's descriptive type: 1 state_pmf, 2 regional, 3 local_pmf, 4 dynamic")
     p.add_argument("--stream", action="append", default=[], metavar="HUMAN=MODALITY[,TYPE]",
                    help="one human's modality (and type), e.g. human_1=prescriptive or human_0=both,3; repeatable")
-    p.add_argument("--compliance", type=float, default=1.0, help="probability a simulated human follows its guidance")
+    p.add_argument("--compliance", type=probability, default=1.0, help="probability a simulated human follows its guidance")
     p.add_argument("--no-hysteresis", action="store_true", help="show every decision as it comes")
-    p.add_argument("--margin", type=float, default=None, help="relative switch margin of the hysteresis")
-    p.add_argument("--frame-every", type=int, default=2, help="draw every k-th step into the GIFs")
+    p.add_argument("--margin", type=nonneg_float, default=None, help="relative switch margin of the hysteresis")
+    p.add_argument("--frame-every", type=positive_int, default=2, help="draw every k-th step into the GIFs")
     p.add_argument("--px", type=int, default=512, help="minimap size in pixels (the longer side)")
     p.add_argument("--zoom", choices=["auto", "map"], default="auto",
                    help="auto: zoom on the human for the limited-horizon heatmap; map: always the whole map")
     p.add_argument("--no-frames", action="store_true", help="no minimaps (messages and summary only)")
     p.add_argument("--mp4", action="store_true", help="also write MP4s (needs ffmpeg on PATH)")
     p.add_argument("--validate", action="store_true", help="check every message against the schema (slow)")
-    p.add_argument("--fig2-step", type=int, default=None, help="step whose belief Fig. 2 shows (default: mid-episode)")
+    p.add_argument("--fig2-step", type=nonneg_int, default=None, help="step whose belief Fig. 2 shows (default: mid-episode)")
     p.add_argument("--compare", action="store_true", help="the comparison of the four descriptive types (paper 4.2)")
-    p.add_argument("--episodes", type=int, default=20, help="compare: seeded episodes")
+    p.add_argument("--episodes", type=positive_int, default=20, help="compare: seeded episodes")
     p.add_argument("--plot", default=None, metavar="PNG", help="compare: the plot (default OUT/guidance_compare.png)")
     p.add_argument("--markdown", default=None, metavar="MD", help="compare: also write the table as Markdown")
     p.add_argument("--schema", default=None, metavar="PATH", help="write the message JSON schema to PATH and stop")
@@ -96,23 +97,18 @@ def guidance_config(args: argparse.Namespace, cfg):
 def _experiment(args: argparse.Namespace):
     cfg = env_config_for_map(args)
     if args.humans is not None:
-        if args.humans < 1:
-            raise ConfigError(f"--humans: guidance needs at least 1 human, got {args.humans}")
         cfg.env.humans = dataclasses.replace(cfg.env.humans, count=args.humans)
     if args.seed is not None:
         cfg.env.seed = args.seed
-    for name, value, low in (("--steps", args.steps, 1), ("--frame-every", args.frame_every, 1),
-                             ("--px", args.px, 64), ("--episodes", args.episodes, 1)):
-        if value is not None and value < low:
-            raise ConfigError(f"{name}: must be >= {low}, got {value}")
-    if not 0.0 <= args.compliance <= 1.0:
-        raise ConfigError(f"--compliance: must lie in [0, 1], got {args.compliance}")
+    if args.px < 64:
+        raise ConfigError(f"--px: must be >= 64, got {args.px}")
     cfg.env.validate()
     return cfg
 
 
 def run(args: argparse.Namespace) -> int:
     """Run ``hmars guide`` (see the module docstring); returns the exit code."""
+    check_outputs(args, files=("schema", "json", "plot", "markdown"), folders=("out",))
     if args.schema:
         from hmars_rl.guidance.message import message_schema
 

@@ -11,13 +11,14 @@ import sys
 from typing import Optional, Sequence
 
 from hmars_rl.cli import bench, demo, eval, export, guide, run, study, train, world
+from hmars_rl.cli.common import Parser
 from hmars_rl.errors import HmarsError
 
 VERBS = (world, demo, run, bench, train, eval, export, guide, study)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="hmars", description="H-MARS: hierarchical multi-agent search teams")
+    parser = Parser(prog="hmars", description="H-MARS: hierarchical multi-agent search teams")
     sub = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
     for verb in VERBS:
         verb.add_parser(sub)
@@ -26,8 +27,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
     try:
+        args = parser.parse_args(argv)
         return int(args.func(args) or 0)
     except HmarsError as exc:
         print(f"hmars: error: {exc}", file=sys.stderr)

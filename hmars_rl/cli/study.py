@@ -16,7 +16,7 @@ import math
 from pathlib import Path
 
 from hmars_rl.study.plots import plot_leadership, plot_outcomes
-from hmars_rl.cli.common import add_common, env_config_for_map, write_json
+from hmars_rl.cli.common import add_common, check_outputs, env_config_for_map, nonneg_int, positive_float, positive_int, write_json
 from hmars_rl.errors import ConfigError
 
 
@@ -25,18 +25,18 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register the ``study`` verb on the ``hmars`` subparsers."""
     p = subparsers.add_parser("study", help="leader-follower study (paper 4.3.2) with simulated dyads: "
                                             "conditions 1-3, Granger leadership, tests")
-    p.add_argument("--dyads", type=int, default=None, help="simulated participants (default: study.dyads, 30)")
+    p.add_argument("--dyads", type=positive_int, default=None, help="simulated participants (default: study.dyads, 30)")
     p.add_argument("--conditions", nargs="+", default=None, metavar="C",
                    help="conditions to play: 1 2 3 (default: all)")
     p.add_argument("--map", default=None, help="the study map (default: study.map, Boston_0_256)")
-    p.add_argument("--steps", type=int, default=None, help="steps per round, the time window (default 450 = 15 min)")
-    p.add_argument("--seed", type=int, default=None, help="base seed (default: study.seed)")
-    p.add_argument("--workers", type=int, default=None, help="worker processes (default: study.workers, 2)")
+    p.add_argument("--steps", type=positive_int, default=None, help="steps per round, the time window (default 450 = 15 min)")
+    p.add_argument("--seed", type=nonneg_int, default=None, help="base seed (default: study.seed)")
+    p.add_argument("--workers", type=positive_int, default=None, help="worker processes (default: study.workers, 2)")
     p.add_argument("--planner", default=None, help="the planner guiding the team (default hmars)")
     p.add_argument("--balance", default=None, help="condition 3 switching: time or granger")
-    p.add_argument("--window-s", type=float, default=None, help="Granger window, seconds (a whole number of steps)")
-    p.add_argument("--window-step-s", type=float, default=None, help="Granger window shift, seconds")
-    p.add_argument("--max-lag", type=int, default=None, help="Granger largest lag, steps")
+    p.add_argument("--window-s", type=positive_float, default=None, help="Granger window, seconds (a whole number of steps)")
+    p.add_argument("--window-step-s", type=positive_float, default=None, help="Granger window shift, seconds")
+    p.add_argument("--max-lag", type=positive_int, default=None, help="Granger largest lag, steps")
     p.add_argument("--test", default=None, help="paired test: wilcoxon or t")
     p.add_argument("--study", default=None, metavar="YAML", help="a study config file (docs/STUDY.md)")
     p.add_argument("--report", default=None, metavar="JSON",
@@ -81,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
     """Run ``hmars study`` (module docstring); returns the exit code."""
     from hmars_rl.study.runner import describe_parameters, run_study
 
+    check_outputs(args, files=("json",), folders=("out",))
     if args.report:
         return _report(args)
     cfg = env_config_for_map(argparse.Namespace(config=args.config, maps_dir=args.maps_dir))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from hmars_rl.cli.common import add_common, write_json
+from hmars_rl.cli.common import add_common, check_outputs, nonneg_int, positive_int, write_json
 
 
 
@@ -13,8 +13,8 @@ def seed_list(text: str) -> list[int]:
         seeds = [int(x) for x in text.split(",") if x.strip()]
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected comma-separated integers such as 0,1,2, got {text!r}") from None
-    if not seeds or len(set(seeds)) != len(seeds):
-        raise argparse.ArgumentTypeError(f"expected distinct seeds such as 0,1,2, got {text!r}")
+    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
+        raise argparse.ArgumentTypeError(f"expected distinct seeds >= 0 such as 0,1,2, got {text!r}")
     return seeds
 
 def run(args: argparse.Namespace) -> int:
@@ -22,6 +22,7 @@ def run(args: argparse.Namespace) -> int:
     from hmars_rl.experiment import ExperimentConfig, load_config
     from hmars_rl.experiment import train_and_evaluate, train_seeds
 
+    check_outputs(args)
     exp = load_config(args.config)
     if args.name:
         exp.train.name = args.name
@@ -45,14 +46,14 @@ def run(args: argparse.Namespace) -> int:
 def add_parser(sub) -> None:
     p = sub.add_parser("train", help="imitate tabular H-MARS, then MAPPO; ends with the held-out eval table")
     p.add_argument("--name", default=None, help="run name (default: train.name of the config)")
-    p.add_argument("--iterations", type=int, default=None, help="MAPPO iterations (default: train.ppo.iterations)")
-    p.add_argument("--eval-maps", type=int, default=None, help="held-out maps of the final evaluation")
+    p.add_argument("--iterations", type=nonneg_int, default=None, help="MAPPO iterations (default: train.ppo.iterations)")
+    p.add_argument("--eval-maps", type=nonneg_int, default=None, help="held-out maps of the final evaluation")
     p.add_argument("--resume", action="store_true", help="continue runs/<name>/ from its newest readable checkpoint")
     p.add_argument("--seeds", type=seed_list, default=None, metavar="0,1,2",
                    help="one run per seed (runs/<name>_seed<k>/; in parallel on Ray), evaluated across seeds")
     p.add_argument("--backend", choices=["direct", "process", "ray"], default=None,
                    help="where rollouts are collected (default: train.collector.backend)")
-    p.add_argument("--collectors", type=int, default=None, help="collector workers (default: train.collector.num_collectors)")
+    p.add_argument("--collectors", type=positive_int, default=None, help="collector workers (default: train.collector.num_collectors)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     add_common(p)
     p.set_defaults(func=run)

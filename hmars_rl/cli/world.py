@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from hmars_rl.cli.common import add_common, env_config_for_map, write_json
+from hmars_rl.cli.common import add_common, check_outputs, env_config_for_map, positive_int, write_json
 
 
 
@@ -28,6 +28,7 @@ def world_summary(world, build_s: float) -> dict:
     }
 
 def run(args: argparse.Namespace) -> int:
+    check_outputs(args, files=("json", "render"))
     from hmars_rl.envs.factory import build_grid, build_world
 
     cfg = env_config_for_map(args)
@@ -58,8 +59,8 @@ def run(args: argparse.Namespace) -> int:
 def add_parser(sub) -> None:
     p = sub.add_parser("world", help="load or generate a map, partition it, print/draw the regions")
     p.add_argument("map", nargs="?", default=None, help="map name (e.g. Boston_0_256) or file; default: the config's map")
-    p.add_argument("--levels", type=int, default=None, help="hierarchy levels including cells (default 2)")
-    p.add_argument("--regions", type=int, default=None, help="regions at the finest region level")
+    p.add_argument("--levels", type=positive_int, default=None, help="hierarchy levels including cells (default 2)")
+    p.add_argument("--regions", type=positive_int, default=None, help="regions at the finest region level")
     p.add_argument("--render", default=None, metavar="PATH", help="draw the partition (PNG) like the paper's Fig. 1")
     p.add_argument("--no-cache", action="store_true", help="rebuild the hierarchy instead of reading the cache")
     add_common(p)
