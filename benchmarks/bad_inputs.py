@@ -27,6 +27,7 @@ import argparse
 import concurrent.futures as cf
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -303,20 +304,33 @@ MEMORY_GB = "2"
 def spawn_case(argv: list[str], cwd: Path, timeout: float) -> tuple[int | None, str, str]:
     """(exit code or None on timeout, stdout, stderr) of ``python -m hmars_rl.cli ARGV``."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "HMARS_MAX_MEMORY_GB": MEMORY_GB}
+    proc = subprocess.Popen([sys.executable, "-m", "hmars_rl.cli", *argv], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, errors="replace", cwd=cwd, env=env,
+                            start_new_session=True)
     try:
-        res = subprocess.run([sys.executable, "-m", "hmars_rl.cli", *argv], capture_output=True, text=True,
-                             cwd=cwd, env=env, timeout=timeout, errors="replace")
-        return res.returncode, res.stdout, res.stderr
-    except subprocess.TimeoutExpired as exc:
-        def text(b):
-            return b.decode(errors="replace") if isinstance(b, bytes) else (b or "")
-        return None, text(exc.stdout), text(exc.stderr)
+        out, err = proc.communicate(timeout=timeout)
+        rc = proc.returncode
+    except subprocess.TimeoutExpired:
+        rc = None
+    kill_group(proc.pid)
+    if rc is None:
+        out, err = proc.communicate()
+    return rc, out, err
+
+
+def kill_group(pid: int) -> None:
+    """Kill what is left of a case's session (its worker processes too: they outlive the case)."""
+    try:
+        os.killpg(pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
 
 
 def _child(argv: list[str], cwd: str, out_path: str, err_path: str) -> None:
     """A forked case: the CLI's main with stdout/stderr in files; exits with its code."""
     import traceback
 
+    os.setsid()  # the case and its workers in a session of their own: killed together
     os.chdir(cwd)
     os.environ["HMARS_MAX_MEMORY_GB"] = MEMORY_GB
     for fd, path in ((1, out_path), (2, err_path)):
@@ -347,12 +361,9 @@ def fork_case(argv: list[str], cwd: Path, timeout: float) -> tuple[int | None, s
         proc = mp.get_context("fork").Process(target=_child, args=(argv, str(cwd), str(out), str(err)))
         proc.start()
         proc.join(timeout)
-        if proc.is_alive():
-            proc.kill()
-            proc.join()
-            rc = None
-        else:
-            rc = proc.exitcode
+        rc = None if proc.is_alive() else proc.exitcode
+        kill_group(proc.pid)
+        proc.join()
         read = lambda p: p.read_text(errors="replace") if p.is_file() else ""  # noqa: E731
         return rc, read(out), read(err)
 

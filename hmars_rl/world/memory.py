@@ -2,7 +2,7 @@
 it is allocated, so that a map too large is refused in one line instead of dying of memory.
 
 The figures are estimates per map cell, measured on procedural and file maps of 512x512 to
-5000x5000 (docs/CONFIG.md, "Memory limit"). The limit is the environment variable
+5000x5000 (README.md, "Memory limit"). The limit is the environment variable
 ``HMARS_MAX_MEMORY_GB`` when set, else three quarters of the machine's physical memory.
 """
 
