@@ -69,6 +69,7 @@ def fixtures(tmp: Path) -> dict[str, str]:
     put("huge_map.yaml", "env:\n  map:\n    height: 100000\n    width: 100000\n")
     put("zero_map.yaml", "env:\n  map:\n    height: 0\n    width: 0\n")
     put("batch0.yaml", "demo:\n  batch_size: 0\n")
+    put("negseed.yaml", "env:\n  seed: -1\n")
     put("maxsteps0.yaml", "env:\n  max_steps: 0\n")
     put("targets0.yaml", "env:\n  targets:\n    n_targets: 0\n")
     put("empty_list.yaml", "[]\n")
@@ -134,7 +135,7 @@ def cases(f: dict[str, str]) -> list[tuple[str, list[str], str]]:
     # run
     c += [(f"run config {k}", ["run", "--config", f[k]], E)
           for k in ("binary", "toplist", "dupkey", "lr_inf", "defuse_nan", "penalty_huge", "confirm_inf",
-                    "huge_map", "radius_inf")]
+                    "huge_map", "radius_inf", "negseed")]
     c += [("run --steps 0", ["run", "--steps", "0"], E),
           ("run --steps -5", ["run", "--steps", "-5"], E),
           ("run --frame-every 0", ["run", "--frame-every", "0"], E),

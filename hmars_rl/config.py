@@ -9,7 +9,8 @@ conflict.
 
 Every number is checked once, here, whatever config it belongs to: a float must be finite
 and at most :data:`FLOAT_LIMIT` in magnitude (a larger weight or scale is a typo, and times the
-steps of an episode it overflows), an integer must fit in 64 bits. A YAML file must be UTF-8
+steps of an episode it overflows), an integer must fit in 64 bits, a seed (a field ``seed`` or
+``*_seed``) must be >= 0. A YAML file must be UTF-8
 text whose top level is a mapping without repeated keys.
 """
 
@@ -176,6 +177,8 @@ def from_dict(cls: type[T], data: dict[str, Any] | None, path: str = "") -> T:
             # A partial section overrides the field's own default, not the bare class defaults.
             v = _merge(to_dict(default), v)
         kwargs[k] = _convert(hints[k], v, _join(path, k))
+        if (k == "seed" or k.endswith("_seed")) and isinstance(kwargs[k], int):
+            check(kwargs[k] >= 0, f"{_join(path, k)}: a seed must be >= 0, got {kwargs[k]}")
     obj = cls(**kwargs)
     validate = getattr(obj, "validate", None)
     if validate is not None:

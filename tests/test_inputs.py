@@ -38,6 +38,8 @@ def yaml_file(tmp_path: Path, text: str | bytes, name: str = "c.yaml") -> str:
     ("env:\n  reward:\n    time_penalty: -1.0e+308\n", "env.reward.time_penalty: -1e+308 is out of range"),
     ("env:\n  reward:\n    time_penalty: -1e308\n", "got '-1e308' (a string: YAML reads an exponent as text"),
     ("env:\n  seed: 100000000000000000000000\n", "env.seed: 100000000000000000000000 does not fit in 64 bits"),
+    ("env:\n  seed: -1\n", "env.seed: a seed must be >= 0, got -1"),
+    ("train:\n  eval:\n    heldout_seed: -3\n", "train.eval.heldout_seed: a seed must be >= 0, got -3"),
 ])
 def test_config_numbers_are_finite_and_in_range(tmp_path, capsys, text, needle):
     assert needle in error_line(capsys, ["world", "--config", yaml_file(tmp_path, text)])
