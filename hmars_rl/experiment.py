@@ -35,8 +35,8 @@ class DemoConfig:
     out: str = fld("out/demo", "folder for the pictures and the summary JSON")
 
     def validate(self) -> None:
-        check(self.batch_size >= 1, f"demo.batch_size: must be >= 1, got {self.batch_size}")
-        check(self.steps >= 1, f"demo.steps: must be >= 1, got {self.steps}")
+        check(self.batch_size >= 1, f"batch_size: must be >= 1, got {self.batch_size}")
+        check(self.steps >= 1, f"steps: must be >= 1, got {self.steps}")
 
 
 @dataclasses.dataclass

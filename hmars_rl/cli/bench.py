@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from hmars_rl.errors import HmarsError
+from hmars_rl.planning.base import planner_class
 
 from hmars_rl.cli.common import add_common, check_outputs, positive_float, positive_int, write_json
 
@@ -14,6 +15,8 @@ DEFAULT_ENV_MAPS = ["procedural64", "Boston_0_256"]
 
 def run(args: argparse.Namespace) -> int:
     check_outputs(args, files=("json", "plot"))
+    for name in args.planners or ():
+        planner_class(name)  # an unknown one is refused before the others have run
     if args.threads is not None:
         import torch
 
