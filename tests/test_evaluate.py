@@ -171,7 +171,7 @@ def test_a_bad_temperature_is_refused_with_its_value(capsys):
     assert "temperature: must be > 0" in err and "got 0.0" in err
     assert main(["eval", "checkpoints/default.pt", "--region-temperature", "-1", "--episodes", "1", "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert "region_temperature: must be > 0" in err and "got -1.0" in err
+    assert "--region-temperature: must be > 0" in err and "got -1.0" in err
 
 
 def test_repeats_play_each_held_out_map_with_other_seeds_and_are_refused_on_named_maps():
