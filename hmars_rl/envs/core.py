@@ -27,7 +27,7 @@ from hmars_rl.world import World
 from hmars_rl.world import belief as bel
 from hmars_rl.world.grid import MOVES, n_moves, step_is_legal
 from hmars_rl.world.maps import load_image
-from hmars_rl.world.memory import CORE_BYTES_PER_CELL, DISTANCE_BYTES, ENV_BYTES_PER_CELL, check_memory
+from hmars_rl.world.memory import CORE_BYTES_PER_CELL, ENV_BYTES_PER_CELL, check_memory
 
 
 @dataclasses.dataclass(frozen=True)
