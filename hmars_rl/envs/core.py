@@ -749,7 +749,7 @@ class SearchCore:
 
         A mate more than the window radius away is invisible in the teammates channel; with
         dyadic defusing two humans then each held the defuse action at a mine of its own for
-        the rest of the episode (docs/BENCHMARKS.md). This channel points the way to the partner.
+        the rest of the episode (CHANGELOG.md). This channel points the way to the partner.
         """
         r = float(max(1, self.config.observation.window_radius))
         pos = self.pos.float()

@@ -50,7 +50,7 @@ class PPOConfig:
     iterations: int = fld(80, "collect-then-update iterations")
     envs: int = fld(32, "environments per rollout")
     rollout_steps: int = fld(64, "steps per environment per iteration")
-    epochs: int = fld(1, "passes over a rollout per update (1 ended level with 3 or above it from three clones, docs/BENCHMARKS.md)")
+    epochs: int = fld(1, "passes over a rollout per update")
     minibatch_size: int = fld(1024, "transitions per gradient step (per group; the cell level)")
     lr: float = fld(3e-4, "Adam learning rate")
     lr_schedule: Literal["constant", "linear"] = fld(

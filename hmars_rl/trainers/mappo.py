@@ -17,10 +17,8 @@ value normalisation, entropy bonus) plus ``kl_coef`` times the KL divergence fro
 cloned teacher (the policy after imitation, frozen), which decays linearly to 0. During the
 critic warm-up only the critic terms are back-propagated. The value normalisation is TorchRL's
 (a ``PopArtValueNorm``): the squared error of prediction and target, both standardised by running
-statistics of the targets. The critics themselves output returns, which the advantages read;
-critics that predict standardised returns instead (the MAPPO reference's) were tried and did
-not help (docs/BENCHMARKS.md, "More gradient steps, critics that fit sooner, other option
-lengths").
+statistics of the targets. The critics themselves output returns, which the advantages read
+(critics of standardised returns, the MAPPO reference's, learned no better here: CHANGELOG.md).
 
 The team reward is shared by both groups (a cooperative team); time-limit ends are terminal
 because the state holds the time left.
