@@ -32,9 +32,12 @@ train: $(STAMP)
 
 # The quick figures of docs/BENCHMARKS.md (a few minutes in all), written to results/; the
 # long ones (training throughput, the task benchmark, the study) have their commands there.
+# Boston_0_1024 does not ship with the package: timed only where ../shared has it.
+BIG_MAP := $(if $(wildcard ../shared/maps/movingai/Boston_0_1024.map),Boston_0_1024,)
+
 bench: $(STAMP)
 	$(BIN)/hmars bench env --json results/bench_env.json
-	$(BIN)/hmars bench planners --planners hmars --maps Boston_0_256 Boston_0_1024 --replans 20 --threads 1 \
+	$(BIN)/hmars bench planners --planners hmars --maps Boston_0_256 $(BIG_MAP) --replans 20 --threads 1 \
 	    --json results/bench_planners_hmars_tuned.json
 	$(BIN)/python benchmarks/bench_onnx_latency.py --json results/bench_onnx.json
 
