@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import argparse
 
-from hmars_rl.errors import HmarsError
-from hmars_rl.planning.base import planner_class
-
 from hmars_rl.cli.common import add_common, check_outputs, positive_float, positive_int, write_json
-
-
+from hmars_rl.errors import HmarsError
+from hmars_rl.evaluation.bench_env import run_env_benchmark
+from hmars_rl.evaluation.bench_planners import DEFAULT_MAPS, plot_planner_times, run_planner_benchmark
+from hmars_rl.evaluation.bench_task import TASK_MAPS, TASK_PLANNERS, run_task_benchmark
+from hmars_rl.planning.base import planner_class
 
 DEFAULT_ENV_MAPS = ["procedural64", "Boston_0_256"]
 
@@ -22,12 +22,10 @@ def run(args: argparse.Namespace) -> int:
 
         torch.set_num_threads(args.threads)
     if args.what == "env":
-        from hmars_rl.evaluation.bench_env import run_env_benchmark
 
         result = run_env_benchmark(batch_sizes=args.batch_sizes, steps=args.steps, repeats=args.repeats,
                                    maps=args.maps, maps_dir=args.maps_dir, progress=not args.quiet)
     elif args.what == "planners":
-        from hmars_rl.evaluation.bench_planners import DEFAULT_MAPS, plot_planner_times, run_planner_benchmark
 
         maps = args.maps if args.maps != DEFAULT_ENV_MAPS else list(DEFAULT_MAPS)
         kw = {"planners": args.planners} if args.planners else {}
@@ -36,7 +34,6 @@ def run(args: argparse.Namespace) -> int:
         if args.plot:
             result["plot"] = str(plot_planner_times(result, args.plot))
     elif args.what == "task":
-        from hmars_rl.evaluation.bench_task import TASK_MAPS, TASK_PLANNERS, run_task_benchmark
 
         maps = args.maps if args.maps != DEFAULT_ENV_MAPS else list(TASK_MAPS)
         planners = args.planners or list(TASK_PLANNERS)

@@ -9,18 +9,17 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from hmars_rl.envs.core import sample_legal_actions
-from hmars_rl.envs.factory import build_grid, build_world, check_start_cells
 from hmars_rl.cli.common import add_common, check_output_dir, check_outputs, env_config_for_map, positive_int, write_json
+from hmars_rl.cli.world import world_summary
+from hmars_rl.envs.core import SearchCore, sample_legal_actions
+from hmars_rl.envs.factory import build_grid, build_world, check_start_cells
+from hmars_rl.envs.view import planner_view
 from hmars_rl.experiment import ExperimentConfig
+from hmars_rl.guidance.render import render_belief_from_view, render_partition
 
 
 def run_demo(cfg: ExperimentConfig, *, progress: bool = True) -> dict:
     """Run the demo job of ``cfg`` and return its summary (also printed)."""
-    from hmars_rl.cli.world import world_summary
-    from hmars_rl.envs.core import SearchCore
-    from hmars_rl.envs.view import planner_view
-    from hmars_rl.guidance.render import render_belief_from_view, render_partition
 
     out = Path(cfg.demo.out)
     out.mkdir(parents=True, exist_ok=True)

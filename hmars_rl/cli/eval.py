@@ -5,18 +5,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
-from hmars_rl.errors import ConfigError
-
 from hmars_rl.cli.common import PartialJsonl, add_common, check_outputs, positive_float, positive_int, write_json
-
+from hmars_rl.errors import ConfigError
+from hmars_rl.evaluation.evaluate import evaluate, format_comparison, format_seeds_table, format_table
+from hmars_rl.experiment import load_config, why_not_seeds
+from hmars_rl.policies.checkpoint import env_of_checkpoint
 
 
 def run(args: argparse.Namespace) -> int:
-    from hmars_rl.evaluation.evaluate import evaluate, format_comparison, format_seeds_table, format_table
-    from hmars_rl.experiment import load_config
-    from hmars_rl.experiment import why_not_seeds
-    from hmars_rl.policies.checkpoint import env_of_checkpoint
-
     check_outputs(args)
     envs = [env_of_checkpoint(c) for c in args.checkpoint]
     for c, e in zip(args.checkpoint[1:], envs[1:]):

@@ -6,12 +6,11 @@ import argparse
 import json
 
 from hmars_rl.cli.common import add_common, check_outputs, write_json
-
+from hmars_rl.export.onnx_export import export_checkpoint
 
 
 def run(args: argparse.Namespace) -> int:
     check_outputs(args, files=("json",), folders=("out",))
-    from hmars_rl.export.onnx_export import export_checkpoint
 
     summary = export_checkpoint(args.checkpoint, args.out, map_name=args.map, maps_dir=args.maps_dir)
     print(json.dumps(summary, indent=1))

@@ -14,9 +14,27 @@ import dataclasses
 import json
 from pathlib import Path
 
-from hmars_rl.cli.common import (add_common, check_outputs, env_config_for_map, nonneg_float, nonneg_int, positive_int,
-                                 probability, write_json)
+from hmars_rl.cli.common import (
+    add_common,
+    check_outputs,
+    env_config_for_map,
+    nonneg_float,
+    nonneg_int,
+    positive_int,
+    probability,
+    write_json,
+)
+from hmars_rl.config import load_yaml, to_dict
+from hmars_rl.envs.factory import make_worlds
 from hmars_rl.errors import ConfigError
+from hmars_rl.guidance.compare import comparison_markdown, plot_comparison, run_guidance_comparison
+from hmars_rl.guidance.config import GuidanceConfig, StreamConfig, check_heatmap_type, check_modality
+from hmars_rl.guidance.frames import save_gif, save_mp4
+from hmars_rl.guidance.message import message_schema
+from hmars_rl.guidance.minimap import for_gif, pmf_scale, stream_frame
+from hmars_rl.guidance.render import render_belief_from_view
+from hmars_rl.guidance.streams import MessageWriter, TeamGuidance
+from hmars_rl.rollout.episode import make_episode, run_episode
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -59,7 +77,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def parse_stream(text: str):
     """``HUMAN=MODALITY[,TYPE]`` as a :class:`StreamConfig` (ConfigError on a malformed one)."""
-    from hmars_rl.guidance.config import StreamConfig, check_heatmap_type, check_modality
 
     human, sep, rest = text.partition("=")
     if not sep or not human or not rest:
@@ -72,8 +89,6 @@ def parse_stream(text: str):
 def guidance_config(args: argparse.Namespace, cfg):
     """The guidance config: the experiment's ``guidance`` section (when it has one), or
     ``--guidance``, with the command-line overrides applied; validated."""
-    from hmars_rl.config import load_yaml
-    from hmars_rl.guidance.config import GuidanceConfig, check_heatmap_type, check_modality
 
     g = load_yaml(GuidanceConfig, args.guidance) if args.guidance else getattr(cfg, "guidance", None) or GuidanceConfig()
     changes: dict = {}
@@ -110,7 +125,6 @@ def run(args: argparse.Namespace) -> int:
     """Run ``hmars guide`` (see the module docstring); returns the exit code."""
     check_outputs(args, files=("schema", "json", "plot", "markdown"), folders=("out",))
     if args.schema:
-        from hmars_rl.guidance.message import message_schema
 
         path = Path(args.schema)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -136,9 +150,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _compare(args, cfg, gcfg, write_json) -> int:
-    from hmars_rl.envs.factory import make_worlds
-    from hmars_rl.guidance.compare import comparison_markdown, plot_comparison, run_guidance_comparison
-
     world = make_worlds(cfg.env)[0]
     result = run_guidance_comparison(world, cfg.env, planner=args.planner, episodes=args.episodes,
                                      steps=args.steps or 200, seed=cfg.env.seed, guidance=gcfg,
@@ -157,12 +168,6 @@ def _compare(args, cfg, gcfg, write_json) -> int:
 def run_guided_episode(args: argparse.Namespace, cfg, gcfg) -> dict:
     """One episode with guidance; writes messages, minimaps and Fig. 2 under ``args.out``."""
     from tqdm import tqdm
-
-    from hmars_rl.rollout.episode import make_episode, run_episode
-    from hmars_rl.guidance.frames import save_gif, save_mp4
-    from hmars_rl.guidance.minimap import for_gif, pmf_scale, stream_frame
-    from hmars_rl.guidance.render import render_belief_from_view
-    from hmars_rl.guidance.streams import MessageWriter, TeamGuidance
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -227,7 +232,6 @@ def run_guided_episode(args: argparse.Namespace, cfg, gcfg) -> dict:
             if args.mp4:
                 files[f"mp4_{h}"] = str(save_mp4(frames[h] or [im], out / f"minimap_{h}.mp4", fps=6))
             files[f"png_{h}"] = ", ".join(Path(p).name for p in key_frames[h])
-    from hmars_rl.config import to_dict
 
     return {"map": core.worlds[0].grid.name, "planner": args.planner, "seed": cfg.env.seed,
             "compliance": args.compliance, **log.summary(), "messages": writer.count,

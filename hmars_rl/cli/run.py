@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from hmars_rl.cli.common import add_common, check_outputs, env_config_for_map, nonneg_int, positive_int, probability, write_json
+from hmars_rl.guidance.frames import frame, save_gif
 from hmars_rl.rollout.episode import make_episode, run_episode
 
 
@@ -20,7 +21,6 @@ def run(args: argparse.Namespace) -> int:
 
     def draw(view, decisions):
         if args.render and int(view.t[0]) % every == 0:
-            from hmars_rl.guidance.frames import frame
 
             n_conf = int(view.mine_confirmed.sum())
             n_def = int(view.mine_defused.sum())
@@ -33,7 +33,6 @@ def run(args: argparse.Namespace) -> int:
     for k, v in summary.items():
         print(f"{k:<18} {v}")
     if args.render:
-        from hmars_rl.guidance.frames import save_gif
 
         print(f"episode drawn to {save_gif(frames, args.render)} ({len(frames)} frames)")
     write_json(args.json, summary)

@@ -15,10 +15,20 @@ import dataclasses
 import math
 from pathlib import Path
 
-from hmars_rl.study.plots import plot_leadership, plot_outcomes
-from hmars_rl.cli.common import add_common, check_outputs, env_config_for_map, nonneg_int, positive_float, positive_int, write_json
+from hmars_rl.cli.common import (
+    add_common,
+    check_outputs,
+    env_config_for_map,
+    nonneg_int,
+    positive_float,
+    positive_int,
+    write_json,
+)
+from hmars_rl.config import from_dict, load_yaml
 from hmars_rl.errors import ConfigError
-
+from hmars_rl.study.plots import plot_leadership, plot_outcomes
+from hmars_rl.study.runner import StudyConfig, describe_parameters, run_study
+from hmars_rl.study.stats import study_markdown, summarise_study
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -60,8 +70,6 @@ def _conditions(values: list[str]) -> list[int]:
 
 def study_config(args: argparse.Namespace, cfg):
     """The study config: ``--study`` or the experiment's ``study`` section, with the flags applied."""
-    from hmars_rl.config import load_yaml
-    from hmars_rl.study.runner import StudyConfig
 
     study = load_yaml(StudyConfig, args.study) if args.study else getattr(cfg, "study", None) or StudyConfig()
     changes = {k: getattr(args, k) for k in ("dyads", "map", "steps", "seed", "workers", "planner", "test")
@@ -79,7 +87,6 @@ def study_config(args: argparse.Namespace, cfg):
 
 def run(args: argparse.Namespace) -> int:
     """Run ``hmars study`` (module docstring); returns the exit code."""
-    from hmars_rl.study.runner import describe_parameters, run_study
 
     check_outputs(args, files=("json",), folders=("out",))
     if args.report:
@@ -99,10 +106,6 @@ def _report(args: argparse.Namespace) -> int:
     """``--report JSON``: the summary, tests, table and plots again from a study JSON's rounds."""
     import json
 
-    from hmars_rl.config import from_dict
-    from hmars_rl.study.runner import StudyConfig
-    from hmars_rl.study.stats import summarise_study
-
     path = Path(args.report)
     if not path.is_file():
         raise ConfigError(f"--report: file not found: {path}")
@@ -120,7 +123,6 @@ def _report(args: argparse.Namespace) -> int:
 
 def write_outputs(result: dict, out: Path, json_path) -> None:
     """The plots, ``study.md`` (also printed) and ``study.json`` under ``out``; the JSON also at ``json_path``."""
-    from hmars_rl.study.stats import study_markdown
 
     out.mkdir(parents=True, exist_ok=True)
     result["plots"] = {"leadership": str(plot_leadership(result, out / "study_leadership.png")),

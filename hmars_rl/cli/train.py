@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 
 from hmars_rl.cli.common import add_common, check_outputs, nonneg_int, positive_int, write_json
-
+from hmars_rl.config import from_dict, to_dict
+from hmars_rl.experiment import ExperimentConfig, load_config, train_and_evaluate, train_seeds
+from hmars_rl.trainers.trainer import RunOptions
 
 
 def seed_list(text: str) -> list[int]:
@@ -18,11 +20,6 @@ def seed_list(text: str) -> list[int]:
     return seeds
 
 def run(args: argparse.Namespace) -> int:
-    from hmars_rl.config import from_dict, to_dict
-    from hmars_rl.experiment import ExperimentConfig, load_config
-    from hmars_rl.experiment import train_and_evaluate, train_seeds
-    from hmars_rl.trainers.trainer import RunOptions
-
     check_outputs(args)
     exp = load_config(args.config)
     if args.name:

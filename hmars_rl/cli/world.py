@@ -6,7 +6,8 @@ import argparse
 import time
 
 from hmars_rl.cli.common import add_common, check_outputs, env_config_for_map, positive_int, write_json
-
+from hmars_rl.envs.factory import build_grid, build_world
+from hmars_rl.guidance.render import render_partition
 
 
 def world_summary(world, build_s: float) -> dict:
@@ -29,7 +30,6 @@ def world_summary(world, build_s: float) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     check_outputs(args, files=("json", "render"))
-    from hmars_rl.envs.factory import build_grid, build_world
 
     cfg = env_config_for_map(args)
     if args.levels is not None:
@@ -49,7 +49,6 @@ def run(args: argparse.Namespace) -> int:
     if grid.dropped:
         print(f"note: {grid.dropped} free cells outside the largest connected component were dropped")
     if args.render:
-        from hmars_rl.guidance.render import render_partition
 
         print(f"partition drawn to {render_partition(world, args.render)}")
     write_json(args.json, summary)
