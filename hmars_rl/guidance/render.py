@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -492,22 +493,7 @@ def belief_figure(
     return fig
 
 
-def render_belief(
-    world: World,
-    belief: np.ndarray,
-    path: str | Path,
-    *,
-    positions: np.ndarray | None = None,
-    groups: Sequence[str] | None = None,
-    mines=None,
-    defused=None,
-    title: str | None = None,
-    level: int = -1,
-    log_pmf: bool = False,
-    boundaries: bool = True,
-    dpi: float = 150,
-    pmf_vmax: float | None = None,
-) -> Path:
+def render_belief(world: World, belief: np.ndarray, path: str | Path, *, dpi: float = 150, **figure: Any) -> Path:
     """Save the paper's Fig. 2 for ``belief`` on ``world`` and return ``path``.
 
     Left: the per-cell PMF in viridis (dark purple = 0 to bright yellow = the maximum; or a log
@@ -526,10 +512,10 @@ def render_belief(
     :param level: the hierarchy level summed on the right panel (default the finest).
     :param pmf_vmax: the PMF value drawn in the top colour (linear scale; higher values are
         drawn in it too, the colour bar then ends in an arrow); default the largest value.
+    :param figure: the keyword options of :func:`belief_figure` (``positions``, ``groups``,
+        ``mines``, ``defused``, ``title``, ``level``, ``log_pmf``, ``boundaries``, ``pmf_vmax``).
     """
-    fig = belief_figure(world, belief, positions=positions, groups=groups, mines=mines, defused=defused, title=title,
-                        level=level, log_pmf=log_pmf, boundaries=boundaries, pmf_vmax=pmf_vmax)
-    return save_figure(fig, path, dpi)
+    return save_figure(belief_figure(world, belief, **figure), path, dpi)
 
 
 def render_belief_from_view(view, path: str | Path, **kw) -> Path:
