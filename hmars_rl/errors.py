@@ -20,3 +20,7 @@ class MapError(HmarsError, ValueError):
 
 class CheckpointError(HmarsError, ValueError):
     """A checkpoint is truncated or corrupt, or was written by another version or config."""
+
+
+class TrainingDivergedError(HmarsError, ArithmeticError):
+    """A training loss or gradient became NaN or infinite; the optimiser did not take that step."""

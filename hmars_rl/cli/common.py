@@ -159,6 +159,11 @@ def env_config_for_map(args: argparse.Namespace) -> ExperimentConfig:
     return cfg
 
 
+def add_no_verify(p: argparse.ArgumentParser, when: str = "") -> None:
+    p.add_argument("--no-verify", action="store_true",
+                   help=f"{when}accept a checkpoint without a valid digest (e.g. copied without its .sha256)")
+
+
 def add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default=None, help="YAML config (default: configs/default.yaml)")
     p.add_argument("--json", default=None, metavar="PATH", help="also write the results as JSON")

@@ -7,7 +7,7 @@ import dataclasses
 
 from hmars_rl.errors import ConfigError
 
-from hmars_rl.cli.common import PartialJsonl, add_common, check_outputs, positive_float, positive_int, write_json
+from hmars_rl.cli.common import PartialJsonl, add_common, add_no_verify, check_outputs, positive_float, positive_int, write_json
 
 
 
@@ -18,7 +18,7 @@ def run(args: argparse.Namespace) -> int:
     from hmars_rl.policies.checkpoint import env_of_checkpoint
 
     check_outputs(args)
-    envs = [env_of_checkpoint(c) for c in args.checkpoint]
+    envs = [env_of_checkpoint(c, verify=not args.no_verify) for c in args.checkpoint]
     for c, e in zip(args.checkpoint[1:], envs[1:]):
         if e != envs[0]:
             raise ConfigError(f"{c}: trained on another env config than {args.checkpoint[0]}; "
@@ -32,7 +32,8 @@ def run(args: argparse.Namespace) -> int:
     report = evaluate(env, args.checkpoint, maps=args.map, n_maps=args.episodes, steps=steps,
                       heldout_seed=ev.heldout_seed if ev else 100000, workers=args.workers, greedy=args.greedy,
                       temperature=args.temperature, region_temperature=args.region_temperature, repeats=args.repeats,
-                      planners=args.planners, progress=not args.quiet, on_episode=partial)
+                      planners=args.planners, progress=not args.quiet, on_episode=partial,
+                      verify=not args.no_verify)
     if report["summary"]:
         print(format_table(report["summary"]))
     if "across_seeds" in report:
@@ -67,6 +68,7 @@ def add_parser(sub) -> None:
     p.add_argument("--planners", nargs="+", default=["learned", "hmars", "oracle"],
                    help="what to play: learned (the checkpoint) and any tabular planner")
     p.add_argument("--quiet", action="store_true")
+    add_no_verify(p)
     p.epilog = ("With --json PATH, every episode is appended to PATH.partial.jsonl as it finishes; "
                 "the file is removed once PATH is written.")
     add_common(p)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from hmars_rl.cli.common import add_common, check_outputs, nonneg_int, positive_int, write_json
+from hmars_rl.cli.common import add_common, add_no_verify, check_outputs, nonneg_int, positive_int, write_json
 
 
 
@@ -53,8 +53,7 @@ def add_parser(sub) -> None:
     p.add_argument("--resume", action="store_true", help="continue runs/<name>/ from its newest readable checkpoint")
     p.add_argument("--overwrite", action="store_true",
                    help="start runs/<name>/ afresh, deleting what it holds (a new run into a used folder is refused)")
-    p.add_argument("--no-verify", action="store_true",
-                   help="with --resume: accept a checkpoint without a valid digest (e.g. copied without its .sha256)")
+    add_no_verify(p, "with --resume: ")
     p.add_argument("--seeds", type=seed_list, default=None, metavar="0,1,2",
                    help="one run per seed (runs/<name>_seed<k>/; in parallel on Ray), evaluated across seeds")
     p.add_argument("--backend", choices=["direct", "process", "ray"], default=None,

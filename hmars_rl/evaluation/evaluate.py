@@ -41,12 +41,13 @@ _CACHE: dict = {}
 
 def _episode(args: tuple) -> dict:
     """One episode in a worker: (env_config, map name or None, map offset, planner, seed, steps, checkpoint,
-    temperature of the learned team's choices, 0 for greedy, and of its region choices, None for the same)."""
+    temperature of the learned team's choices, 0 for greedy, of its region choices, None for the same,
+    and whether the checkpoint's digest is checked)."""
     import torch
 
     torch.set_num_threads(1)
-    env_config, map_name, offset, planner_name, seed, steps, checkpoint, temperature, region_temperature = args
-    ep = episode_setup(*args[:-1], region_temperature=region_temperature)
+    env_config, map_name, offset, planner_name, seed, steps, checkpoint, temperature, region_temperature, verify = args
+    ep = episode_setup(*args[:-2], region_temperature=region_temperature, verify=verify)
     t0 = time.perf_counter()
     log = run_episode(ep.core, ep.planner, humans=ep.humans, seed=seed, max_steps=steps)
     return {"map": map_name or f"procedural+{offset}", "planner": planner_name, "seed": seed,
@@ -55,13 +56,13 @@ def _episode(args: tuple) -> dict:
 
 def episode_setup(env_config: EnvConfig, map_name: Optional[str], offset: int, planner_name: str, seed: int,
                   steps: int, checkpoint: Optional[str], temperature: float, *,
-                  region_temperature: Optional[float] = None) -> Episode:
+                  region_temperature: Optional[float] = None, verify: bool = True) -> Episode:
     """The :class:`Episode` of one evaluation episode (the arguments of :func:`_episode`), humans
     following their guidance; the world is cached per process."""
     key = (map_name, offset, env_config.map.seed)
     world = _CACHE.get(key) or _CACHE.setdefault(key, _world(env_config, map_name, offset))
     params = {"checkpoint": checkpoint, "paths": False, "greedy": temperature == 0, "temperature": temperature or 1.0,
-              "region_temperature": region_temperature, "seed": seed} if planner_name == "learned" else {}
+              "region_temperature": region_temperature, "seed": seed, "verify": verify} if planner_name == "learned" else {}
     return make_episode(env_config, planner_name, world=world, seed=seed, max_steps=steps, planner_params=params)
 
 
@@ -108,7 +109,7 @@ def evaluate(env_config: EnvConfig, checkpoint: str | Sequence[str], *, maps: Op
              n_maps: int = 50, heldout_seed: int = 100000, steps: int = 300, planners: Sequence[str] = EVAL_PLANNERS,
              workers: int = 2, greedy: bool = False, temperature: float = 1.0,
              region_temperature: Optional[float] = None, repeats: int = 1, progress: bool = True,
-             on_episode: Optional[Callable[[dict], None]] = None) -> dict:
+             on_episode: Optional[Callable[[dict], None]] = None, verify: bool = True) -> dict:
     """Evaluate ``checkpoint`` on named maps (``maps``, one episode each per seed 0..n_maps-1) or on
     ``n_maps`` held-out procedural maps (map seeds ``heldout_seed + i``, episode seeds
     ``i + n_maps * j`` for ``j < repeats``: other mines and choices on the same map).
@@ -127,6 +128,7 @@ def evaluate(env_config: EnvConfig, checkpoint: str | Sequence[str], *, maps: Op
         all its episodes, and the paired differences' interval is over maps.
     :param on_episode: called with each episode's record as it finishes, in order (e.g. to keep
         it on disk before the whole evaluation is done).
+    :param verify: refuse a checkpoint without a valid digest (see :func:`~hmars_rl.policies.checkpoint.load_checkpoint`).
     """
     from tqdm import tqdm
 
@@ -144,7 +146,7 @@ def evaluate(env_config: EnvConfig, checkpoint: str | Sequence[str], *, maps: Op
         episodes = [(held, None, i, i + n_maps * j) for i in range(n_maps) for j in range(repeats)]
     t = 0.0 if greedy else float(temperature)
     rt = None if greedy or region_temperature is None else float(region_temperature)
-    jobs = [(env, m, off, p, s, steps, c, t, rt) for env, m, off, s in episodes for p, c in runs]
+    jobs = [(env, m, off, p, s, steps, c, t, rt, verify) for env, m, off, s in episodes for p, c in runs]
     played = []
     with cf.ProcessPoolExecutor(max_workers=workers) as pool:
         for job, ep in zip(jobs, tqdm(pool.map(_episode, jobs), total=len(jobs), desc="eval", disable=not progress)):

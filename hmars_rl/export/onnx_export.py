@@ -448,7 +448,8 @@ def export_team(policy, env: EnvConfig, world: World, out_dir: str | Path, *, ma
 
 
 def export_checkpoint(checkpoint: str, out_dir: str, *, map_name: Optional[str] = None, maps_dir=None,
-                      max_regions: Optional[int] = None, opset: int = OPSET, goal_distances: bool = True) -> dict:
+                      max_regions: Optional[int] = None, opset: int = OPSET, goal_distances: bool = True,
+                      verify: bool = True) -> dict:
     """``hmars export CHECKPOINT --out DIR``: a checkpoint's actors as ONNX plus one map's arrays.
 
     :param checkpoint: a ``ckpt_*.pt`` file of ``hmars train``.
@@ -456,13 +457,14 @@ def export_checkpoint(checkpoint: str, out_dir: str, *, map_name: Optional[str] 
     :param map_name: map name or file for ``maps/`` (default: the checkpoint's training map).
     :param maps_dir: folder searched first for ``map_name``.
     :param max_regions: R_max; default the map's region count.
+    :param verify: refuse a checkpoint without a valid digest (see :func:`~hmars_rl.policies.checkpoint.load_checkpoint`).
     :return: see :func:`export_team`.
     :raises CheckpointError: the checkpoint is missing, damaged or of another version.
     :raises ConfigError: the map has more regions than ``max_regions``.
     """
 
-    policy = load_policy(checkpoint)
-    env = env_of_checkpoint(checkpoint)
+    policy = load_policy(checkpoint, verify=verify)
+    env = env_of_checkpoint(checkpoint, verify=verify)
     world = _load_world(env, map_name, maps_dir)
     source = {"checkpoint": str(checkpoint), "sha256": hashlib.sha256(Path(checkpoint).read_bytes()).hexdigest()}
     return export_team(policy, env, world, out_dir, max_regions=max_regions, opset=opset, source=source,

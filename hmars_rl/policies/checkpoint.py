@@ -4,7 +4,8 @@ A checkpoint is one ``torch.save`` file of plain containers: state dicts (networ
 simulator, random generators), counters, the config as a dict, the team spec as a dict and
 the versions of the format, the package and torch. Writing goes to a temporary file in the
 same folder, is flushed and fsynced, then renamed over the target (``os.replace`` is atomic),
-so a crash leaves the previous checkpoint intact.
+so a crash leaves the previous checkpoint intact; a failed write (a full disk) removes the
+temporary file and raises :class:`~hmars_rl.errors.CheckpointError`.
 
 **The digest travels with the file.** ``torch.save`` writes a zip archive; its end record
 may carry a comment, which readers (``torch.load``, ``zipfile``) skip. The comment is
@@ -106,11 +107,16 @@ def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
     torch.save({**payload, "versions": versions()}, buf)
     data = _with_digest(buf.getvalue())
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)  # a full disk must not keep a half file (the previous checkpoint is untouched)
+        raise CheckpointError(f"{path}: cannot be written ({exc.strerror or exc}); "
+                              f"the previous checkpoint is kept") from None
     path.with_name(path.name + ".sha256").unlink(missing_ok=True)  # an earlier file's, now stale
     _fsync_dir(path.parent)
     return path

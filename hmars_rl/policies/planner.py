@@ -49,20 +49,21 @@ class LearnedPlanner(Planner):
     :param paths: compute the phase-2 path to the goal region (for guidance: a walk down the
         world's cached distance field of that region); without, ``path`` is the agent's cell
         and the next one.
+    :param verify: refuse a checkpoint without a valid digest (see :func:`~hmars_rl.policies.checkpoint.load_checkpoint`).
     """
 
     def __init__(self, env_config: EnvConfig, *, checkpoint: Optional[str] = None, policy: Any = None,
                  greedy: bool = True, temperature: float = 1.0, region_temperature: Optional[float] = None,
-                 seed: int = 0, paths: bool = True, **params: Any):
+                 seed: int = 0, paths: bool = True, verify: bool = True, **params: Any):
         if params:
-            raise ConfigError(f"planner.learned: unknown parameter(s) {sorted(params)} (known: checkpoint, policy, greedy, temperature, "
+            raise ConfigError(f"planner.learned: unknown parameter(s) {sorted(params)} (known: checkpoint, policy, greedy, temperature, verify, "
                               "region_temperature, "
                               "seed, paths)")
         if policy is None:
             if checkpoint is None:
                 raise ConfigError("planner.learned: needs checkpoint=PATH")
 
-            policy = load_policy(checkpoint)
+            policy = load_policy(checkpoint, verify=verify)
         check_temperatures(temperature, region_temperature, "planner.learned: ")
         super().__init__(env_config, checkpoint=checkpoint, greedy=greedy, temperature=temperature,
                          region_temperature=region_temperature, seed=seed)

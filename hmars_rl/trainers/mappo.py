@@ -38,6 +38,7 @@ from torchrl.objectives.multiagent import MAPPOLoss
 from torchrl.objectives.value.functional import vec_generalized_advantage_estimate
 
 from hmars_rl.envs.core import SearchCore
+from hmars_rl.errors import TrainingDivergedError
 from hmars_rl.policies.critic import pooled_state
 from hmars_rl.policies.team import TeamPolicy, region_pools
 from hmars_rl.trainers.collectors import Rollout
@@ -273,6 +274,22 @@ class MAPPO:
         p_ref = torch.softmax(ref, -1)
         return (p_ref * (torch.log_softmax(ref, -1) - torch.log_softmax(logits_now, -1))).sum(-1).mean()
 
+    @staticmethod
+    def _diverged_loss(where: str, out: TensorDict, kl: Optional[torch.Tensor], kl_w: float) -> None:
+        terms = {k: out[k] for k in ("loss_objective", "loss_critic", "loss_entropy")}
+        if kl is not None:
+            terms["kl_teacher"] = kl_w * kl
+        bad = [f"{k} = {float(v.detach().mean())}" for k, v in terms.items() if not bool(torch.isfinite(v).all())]
+        raise TrainingDivergedError(f"{where}: non-finite loss ({', '.join(bad) or 'the total'}); "
+                                    "the optimiser did not step")
+
+    def _diverged_gradient(self, where: str) -> None:
+        # Called only once the total norm is not finite: healthy runs never pay for the scan.
+        bad = [n for n, p in self.policy.named_parameters()
+               if p.grad is not None and not bool(torch.isfinite(p.grad).all())]
+        raise TrainingDivergedError(f"{where}: non-finite gradient of {', '.join(bad[:3]) or 'the total norm'}"
+                                    f"{f' and {len(bad) - 3} more' if len(bad) > 3 else ''}; the optimiser did not step")
+
     def update(self, ro: Rollout, iteration: int, log: Callable[[str, float, int], None]) -> None:
         """The update of MAPPO iteration ``iteration`` (0-based) from rollout ``ro``; ``log(tag,
         value, step)`` receives the losses and charts of every group and level."""
@@ -283,6 +300,7 @@ class MAPPO:
         for group in self.opt.param_groups:
             group["lr"] = lr
         states = pooled_state(ro.state)
+        params = list(self.policy.parameters())
         for (g, level), loss_fn in self.losses.items():
             if cfg.train_levels not in ("both", level):
                 continue
@@ -316,9 +334,17 @@ class MAPPO:
                     if kl is not None:
                         sums["kl_teacher"] = sums.get("kl_teacher", 0.0) + float(kl.detach())
                         kl_count += 1
+                    where = f"iteration {iteration}, {g}/{level} update, minibatch {count}"
+                    if not bool(torch.isfinite(total)):
+                        self._diverged_loss(where, out, kl, kl_w)
                     self.opt.zero_grad()
                     total.backward()
-                    nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.max_grad_norm)
+                    # clip_grad_norm_ in its two steps: the gradients are still unscaled when a
+                    # non-finite norm names the tensors it came from.
+                    norm = nn.utils.get_total_norm([p.grad for p in params if p.grad is not None])
+                    if not bool(torch.isfinite(norm)):
+                        self._diverged_gradient(where)
+                    nn.utils.clip_grads_with_norm_(params, cfg.max_grad_norm, norm)
                     self.opt.step()
                     for k, v in (("loss_objective", out["loss_objective"]), ("loss_critic", out["loss_critic"]),
                                  ("loss_entropy", out["loss_entropy"]),

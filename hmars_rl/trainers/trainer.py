@@ -38,7 +38,7 @@ import torch
 from hmars_rl.config import dump_yaml, to_dict
 from hmars_rl.envs.core import SearchCore
 from hmars_rl.envs.factory import make_worlds
-from hmars_rl.errors import ConfigError
+from hmars_rl.errors import ConfigError, TrainingDivergedError
 from hmars_rl.policies.checkpoint import build_policy, team_payload
 from hmars_rl.policies.team import TeamSpec, region_pools
 from hmars_rl.trainers.callbacks import Callback, CallbackList, default_callbacks
@@ -180,7 +180,13 @@ class Trainer:
             self.counters["phase"] = "mappo"
             self.callbacks.on_phase_start(self, "mappo")
             while self.counters["iteration"] < cfg.ppo.iterations and not self._stop:
-                info = self._iterate(self.counters["iteration"])
+                try:
+                    info = self._iterate(self.counters["iteration"])
+                except TrainingDivergedError as exc:
+                    # No checkpoint of this state is written: the newest on disk is the last good one.
+                    raise TrainingDivergedError(
+                        f"{exc}; the last good checkpoint is {self.run_folder.newest()}: continue from it with "
+                        f"hmars train --resume --name {cfg.name} (perhaps with a lower train.ppo.lr)") from None
                 self.counters["iteration"] += 1
                 self.counters["frames"] += info["frames"]
                 self.callbacks.on_iteration_end(self, info)
