@@ -13,6 +13,7 @@ from hmars_rl.planning.base import planner_class
 
 DEFAULT_ENV_MAPS = ["procedural64", "Boston_0_256"]
 
+
 def run(args: argparse.Namespace) -> int:
     check_outputs(args, files=("json", "plot"))
     for name in args.planners or ():

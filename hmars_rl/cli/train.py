@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from hmars_rl.cli.common import add_common, check_outputs, nonneg_int, positive_int, write_json
+from hmars_rl.cli.common import add_common, add_no_verify, check_outputs, nonneg_int, positive_int, write_json
 from hmars_rl.config import from_dict, to_dict
 from hmars_rl.experiment import ExperimentConfig, load_config, train_and_evaluate, train_seeds
 from hmars_rl.trainers.trainer import RunOptions
@@ -18,6 +18,7 @@ def seed_list(text: str) -> list[int]:
     if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
         raise argparse.ArgumentTypeError(f"expected distinct seeds >= 0 such as 0,1,2, got {text!r}")
     return seeds
+
 
 def run(args: argparse.Namespace) -> int:
     check_outputs(args)
@@ -50,8 +51,7 @@ def add_parser(sub) -> None:
     p.add_argument("--resume", action="store_true", help="continue runs/<name>/ from its newest readable checkpoint")
     p.add_argument("--overwrite", action="store_true",
                    help="start runs/<name>/ afresh, deleting what it holds (a new run into a used folder is refused)")
-    p.add_argument("--no-verify", action="store_true",
-                   help="with --resume: accept a checkpoint without a valid digest (e.g. copied without its .sha256)")
+    add_no_verify(p, "with --resume: ")
     p.add_argument("--seeds", type=seed_list, default=None, metavar="0,1,2",
                    help="one run per seed (runs/<name>_seed<k>/; in parallel on Ray), evaluated across seeds")
     p.add_argument("--backend", choices=["direct", "process", "ray"], default=None,

@@ -28,6 +28,7 @@ def world_summary(world, build_s: float) -> dict:
         "build_s": round(build_s, 4),
     }
 
+
 def run(args: argparse.Namespace) -> int:
     check_outputs(args, files=("json", "render"))
 
