@@ -335,3 +335,18 @@ def test_a_callback_can_stop_the_run_and_the_algorithm_is_a_part(tmp_path):
                   algorithm=Counting).run()
     assert updates == [0] and out["counters"]["iteration"] == 1 and not out["interrupted"] and out["exit_code"] == 0
     assert load_checkpoint(out["checkpoint"])["counters"]["iteration"] == 1  # stopped early: checkpointed there
+
+
+def test_a_run_folder_without_checkpoints_is_taken_by_a_new_run_and_one_with_them_is_refused(tmp_path):
+    from hmars_rl.trainers.run import RunFolder
+
+    folder = RunFolder(tmp_path, "r")
+    folder.path.mkdir(parents=True)
+    (folder.path / "config.yaml").write_text("stale: true\n")  # a run stopped before its first checkpoint
+    folder.claim(resume=False, overwrite=False)
+    assert not (folder.path / "config.yaml").exists()
+    folder.checkpoints.mkdir(parents=True)
+    (folder.checkpoints / "ckpt_64.pt").write_bytes(b"x")
+    with pytest.raises(ConfigError, match="holds another run"):
+        folder.claim(resume=False, overwrite=False)
+    assert (folder.checkpoints / "ckpt_64.pt").exists()

@@ -214,7 +214,7 @@ class StopOnSignal(Callback):
         if trainer.counters["phase"] != "mappo":
             name = signal.Signals(signum).name
             raise Interrupted(signum, f"{name} during imitation, before the first checkpoint: nothing to resume; "
-                                      f"start again with --overwrite")
+                                      f"the same command starts it again")
         self.signum = signum
         trainer.request_stop(signal=signum)
 

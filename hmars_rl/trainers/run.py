@@ -65,15 +65,21 @@ class RunFolder:
         self.checkpoints = self.path / "checkpoints"
 
     def claim(self, *, resume: bool, overwrite: bool) -> None:
-        """Make the folder this run's: a new run needs it absent or empty (``overwrite`` empties it)."""
+        """Make the folder this run's: a new run needs it without checkpoints (``overwrite`` empties it).
+        A folder whose run stopped before its first checkpoint holds nothing to resume or lose, so a
+        new run clears it: ``make train`` starts again after an interrupted imitation."""
         if resume and overwrite:
             raise ConfigError("--resume continues the run in the folder, --overwrite deletes it: choose one")
         if not resume and self.path.is_dir() and any(self.path.iterdir()):
-            if not overwrite:
+            if not overwrite and self.holds_checkpoints():
                 raise ConfigError(f"{self.path} holds another run: continue it with --resume, choose another "
                                   f"--name, or start it again with --overwrite (deletes the folder's contents)")
             shutil.rmtree(self.path)
         self.path.mkdir(parents=True, exist_ok=True)
+
+    def holds_checkpoints(self) -> bool:
+        """Whether the folder holds a checkpoint of its run (the series or the imitation copy)."""
+        return any(self.checkpoints.glob("ckpt_*.pt")) or (self.path / "imitation.pt").exists()
 
     def write_config(self, text: str) -> None:
         (self.path / "config.yaml").write_text(text)
