@@ -23,11 +23,9 @@ def run(args: argparse.Namespace) -> int:
 
         torch.set_num_threads(args.threads)
     if args.what == "env":
-
         result = run_env_benchmark(batch_sizes=args.batch_sizes, steps=args.steps, repeats=args.repeats,
                                    maps=args.maps, maps_dir=args.maps_dir, progress=not args.quiet)
     elif args.what == "planners":
-
         maps = args.maps if args.maps != DEFAULT_ENV_MAPS else list(DEFAULT_MAPS)
         kw = {"planners": args.planners} if args.planners else {}
         result = run_planner_benchmark(maps=maps, replans=args.replans, cap_s=args.cap_s, maps_dir=args.maps_dir,
@@ -35,7 +33,6 @@ def run(args: argparse.Namespace) -> int:
         if args.plot:
             result["plot"] = str(plot_planner_times(result, args.plot))
     elif args.what == "task":
-
         maps = args.maps if args.maps != DEFAULT_ENV_MAPS else list(TASK_MAPS)
         planners = args.planners or list(TASK_PLANNERS)
         result = run_task_benchmark(maps=maps, planners=planners, seeds=args.seeds, steps=args.steps, maps_dir=args.maps_dir,

@@ -116,6 +116,13 @@ def check_outputs(args: argparse.Namespace, files: tuple[str, ...] = ("json",), 
         check_output_dir(getattr(args, name, None), "--" + name.replace("_", "-"))
 
 
+def print_summary(summary: dict) -> None:
+    """One ``key  value`` line per entry, the keys padded to one width."""
+    width = max(len(k) for k in summary)
+    for k, v in summary.items():
+        print(f"{k:<{width}}  {v}")
+
+
 def write_json(path: Optional[str], payload: Any) -> None:
     """Write ``payload`` as indented JSON to ``path`` (creating folders), when a path is given."""
     if path:

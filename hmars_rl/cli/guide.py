@@ -125,7 +125,6 @@ def run(args: argparse.Namespace) -> int:
     """Run ``hmars guide`` (see the module docstring); returns the exit code."""
     check_outputs(args, files=("schema", "json", "plot", "markdown"), folders=("out",))
     if args.schema:
-
         path = Path(args.schema)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(message_schema(), indent=2) + "\n")

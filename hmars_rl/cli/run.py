@@ -4,7 +4,16 @@ from __future__ import annotations
 
 import argparse
 
-from hmars_rl.cli.common import add_common, check_outputs, env_config_for_map, nonneg_int, positive_int, probability, write_json
+from hmars_rl.cli.common import (
+    add_common,
+    check_outputs,
+    env_config_for_map,
+    nonneg_int,
+    positive_int,
+    print_summary,
+    probability,
+    write_json,
+)
 from hmars_rl.guidance.frames import frame, save_gif
 from hmars_rl.rollout.episode import make_episode, run_episode
 
@@ -21,7 +30,6 @@ def run(args: argparse.Namespace) -> int:
 
     def draw(view, decisions):
         if args.render and int(view.t[0]) % every == 0:
-
             n_conf = int(view.mine_confirmed.sum())
             n_def = int(view.mine_defused.sum())
             frames.append(frame(view, decisions, caption=f"{args.planner}  t={int(view.t[0])}  "
@@ -30,10 +38,8 @@ def run(args: argparse.Namespace) -> int:
     log = run_episode(core, planner, humans=humans, seed=cfg.env.seed, max_steps=args.steps, on_step=draw)
     summary = {"planner": args.planner, "map": core.worlds[0].grid.name, "seed": cfg.env.seed,
                "compliance": args.compliance, **log.summary()}
-    for k, v in summary.items():
-        print(f"{k:<18} {v}")
+    print_summary(summary)
     if args.render:
-
         print(f"episode drawn to {save_gif(frames, args.render)} ({len(frames)} frames)")
     write_json(args.json, summary)
     return 0

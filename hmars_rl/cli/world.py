@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from hmars_rl.cli.common import add_common, check_outputs, env_config_for_map, positive_int, write_json
+from hmars_rl.cli.common import add_common, check_outputs, env_config_for_map, positive_int, print_summary, write_json
 from hmars_rl.envs.factory import build_grid, build_world
 from hmars_rl.guidance.render import render_partition
 
@@ -44,13 +44,10 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     world = build_world(grid, cfg.env.hierarchy)
     summary = world_summary(world, time.perf_counter() - t0)
-    width = max(len(k) for k in summary)
-    for k, v in summary.items():
-        print(f"{k:<{width}}  {v}")
+    print_summary(summary)
     if grid.dropped:
         print(f"note: {grid.dropped} free cells outside the largest connected component were dropped")
     if args.render:
-
         print(f"partition drawn to {render_partition(world, args.render)}")
     write_json(args.json, summary)
     return 0

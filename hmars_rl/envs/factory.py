@@ -26,7 +26,6 @@ def default_cache_dir() -> Path:
 def build_grid(cfg: MapConfig, *, seed_offset: int = 0) -> GridMap:
     """The map a config names: a seeded procedural map or a file found on the maps search path."""
     if cfg.source == "file":
-
         return load_map(cfg.name, maps_dir=cfg.maps_dir, cell_size_m=cfg.cell_size_m, connectivity=cfg.connectivity)
 
     check_memory(f"a {cfg.height}x{cfg.width} map", cfg.height * cfg.width * MAP_BYTES_PER_CELL)

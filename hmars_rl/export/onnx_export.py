@@ -333,7 +333,6 @@ def map_arrays(world: World, global_size: int, max_regions: int, *,
         "adjacency": adjacency, "medoids": medoids, "region_sizes": sizes,
     }
     if goal_distances:
-
         dist = np.full((max_regions, *grid.shape), np.inf, dtype=np.float32)
         for r in range(k):
             dist[r] = distance_grid(grid, np.flatnonzero(level.region_of_cell == r))

@@ -35,7 +35,6 @@ class FollowerHuman:
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.compliance <= 1.0:
-
             raise ConfigError(f"compliance: must lie in [0, 1], got {self.compliance!r}")
         self.rng = np.random.default_rng(self.seed)
 

@@ -158,11 +158,9 @@ class RolloutWorker:
 
     def __init__(self, job: CollectionJob, n_envs: int, index: int = 0, *, policy=None, core=None):
         if core is None:
-
             torch.set_num_threads(1)  # one core per collector: the learner and the other workers have the rest
             core = SearchCore(job.env_cfg, make_worlds(job.env_cfg, job.train_maps), n_envs)
         if policy is None:
-
             policy = build_policy(spec_from_dict(job.spec), job.policy_cfg, job.seed)
         self.index, self.core, self.policy, self.steps = index, core, policy, job.steps
         seed = job.seed + WORKER_SEED_STRIDE * index
