@@ -22,5 +22,9 @@ class CheckpointError(HmarsError, ValueError):
     """A checkpoint is truncated or corrupt, or was written by another version or config."""
 
 
+class StorageError(HmarsError):
+    """A file of the run cannot be written (a full disk, a lost mount); what was written before is kept."""
+
+
 class TrainingDivergedError(HmarsError, ArithmeticError):
     """A training loss or gradient became NaN or infinite; the optimiser did not take that step."""

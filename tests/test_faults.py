@@ -147,3 +147,32 @@ def test_a_checkpoint_without_its_digest_is_refused_unless_no_verify(stopped, tm
     torch.save(torch.load(newest, weights_only=True), newest)
     code, out, err = finish(start(tmp_path, "--resume", "--no-verify", "--iterations", str(it + 1)))
     assert code == 0 and f"resuming {newest.name}: phase mappo, iteration {it}" in out, out + err
+
+
+def test_a_signal_during_imitation_keeps_its_finished_stages(tmp_path):
+    """SIGINT after the first imitation stage's checkpoint: exit 130 naming the checkpoint, and
+    ``--resume`` goes on from there (no new teacher rollout for the stages done)."""
+    slow = {"teacher": {"envs": 2, "steps": 60, "bc_epochs": 1, "dagger_rounds": 4, "dagger_epochs": 1, "workers": 1}}
+    cfg = dict(TINY, train=dict(TINY["train"], runs_dir=str(tmp_path / "runs"), **slow,
+                                ppo=dict(TINY["train"]["ppo"], iterations=1)))
+    path = tmp_path / "slow.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    cmd = [sys.executable, "-m", "hmars_rl.cli", "train", "--config", str(path), "--quiet"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    ck = tmp_path / "runs" / "f" / "checkpoints"
+    t0 = time.time()
+    while not (ck.is_dir() and checkpoint_files(ck)) and time.time() - t0 < 240:
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    code, out, err = finish(proc)
+    assert code == 130, out + err
+    assert "SIGINT during imitation: the work since the last checkpoint is lost; continue from" in out + err
+    assert "hmars train --resume --name f" in out + err
+    done = load_checkpoint(checkpoint_files(ck)[-1])["counters"]["stages_done"]
+    assert 1 <= done < 5 and not list((tmp_path / "runs" / "f" / "teacher").glob("*.tmp"))
+    code, out, err = finish(subprocess.Popen(cmd + ["--resume"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                             text=True))
+    assert code == 0, out + err
+    assert f"resuming ckpt_" in out and "phase cloning" in out
+    assert load_checkpoint(tmp_path / "runs" / "f" / "imitation.pt")["counters"]["phase"] == "imitation"

@@ -302,7 +302,8 @@ def test_a_user_callbacks_hooks_are_called_in_order_with_the_counters(tmp_path):
         ("start", "start", 0, 0),
         ("phase_start", "start", 0, 0, "imitation"),
         ("epoch", "start", 0, 0, 0),  # bc_epochs 1, then the DAgger round's epoch
-        ("epoch", "start", 0, 0, 1),
+        ("checkpoint", "cloning", 0, 0),  # the first stage's (the last stage's is the imitation checkpoint)
+        ("epoch", "cloning", 0, 0, 1),
         ("checkpoint", "imitation", 0, 0),  # the trainer's own callbacks run first
         ("phase_end", "imitation", 0, 0, "imitation"),
         ("phase_start", "mappo", 0, 0, "mappo"),
@@ -350,3 +351,104 @@ def test_a_run_folder_without_checkpoints_is_taken_by_a_new_run_and_one_with_the
     with pytest.raises(ConfigError, match="holds another run"):
         folder.claim(resume=False, overwrite=False)
     assert (folder.checkpoints / "ckpt_64.pt").exists()
+
+
+class Crash(Exception):
+    pass
+
+
+class CrashAtEpoch(Callback):
+    """A crash (like kill -9) at the end of cloning epoch ``epoch``, in the middle of a stage."""
+
+    def __init__(self, epoch: int):
+        self.epoch = epoch
+
+    def on_epoch_end(self, trainer, epoch):
+        if epoch == self.epoch:
+            raise Crash
+
+
+class CountStages(Callback):
+    def __init__(self):
+        self.epochs = []
+
+    def on_epoch_end(self, trainer, epoch):
+        self.epochs.append(epoch)
+
+
+def dagger(runs_dir, name="d"):
+    exp = tiny(runs_dir, name=name, iterations=1)
+    exp.train.teacher.dagger_rounds, exp.train.teacher.dagger_epochs = 2, 1
+    return exp
+
+
+@pytest.fixture(scope="module")
+def dagger_straight(tmp_path_factory):
+    return train(dagger(tmp_path_factory.mktemp("dagger")))
+
+
+def test_imitation_resumes_from_its_last_stage_with_the_numbers_of_an_unbroken_run(dagger_straight, tmp_path):
+    straight_run = dagger_straight
+    exp = dagger(tmp_path / "b")
+    # epochs: 0 (stage 0: teacher + cloning), 1 (DAgger round 1), 2 (round 2): crash inside stage 2
+    with pytest.raises(Crash):
+        train(exp, CrashAtEpoch(2))
+    run = Path(exp.train.runs_dir) / "d"
+    saved = load_checkpoint(checkpoint_files(run / "checkpoints")[-1])
+    assert saved["counters"]["phase"] == "cloning" and saved["counters"]["stages_done"] == 2
+    assert sorted(p.name for p in (run / "teacher").iterdir()) == ["stage_0.pt", "stage_1.pt"]
+    with pytest.raises(ConfigError, match="--resume"):  # the stopped run is not overwritten by a new one
+        train(exp)
+    counted = CountStages()
+    resumed = train(exp, counted, resume=True)
+    assert counted.epochs == [2]  # only the lost stage is done again
+    want_params, want_counters = final_state(straight_run)
+    got_params, got_counters = final_state(resumed)
+    assert got_counters == want_counters
+    assert all(torch.equal(want_params[k], got_params[k]) for k in want_params)
+    imitation = load_checkpoint(run / "imitation.pt")
+    assert imitation["counters"]["phase"] == "imitation" and "stages_done" not in imitation["counters"]
+    assert not (run / "teacher").exists()  # the teacher data is dropped once the phase is checkpointed
+
+
+def test_resuming_an_imitation_with_another_teacher_config_is_refused_naming_both(tmp_path):
+    exp = dagger(tmp_path)
+    with pytest.raises(Crash):
+        train(exp, CrashAtEpoch(1))
+    exp.train.teacher.steps = 13
+    with pytest.raises(CheckpointError, match="stopped during imitation with train.teacher.steps 12, this config has 13"):
+        train(exp, resume=True)
+
+
+def test_damaged_teacher_data_is_refused_naming_the_stage(tmp_path):
+    exp = dagger(tmp_path)
+    with pytest.raises(Crash):
+        train(exp, CrashAtEpoch(1))
+    data = Path(exp.train.runs_dir) / "d" / "teacher" / "stage_0.pt"
+    raw = bytearray(data.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    data.write_bytes(bytes(raw))
+    with pytest.raises(CheckpointError, match="checksum mismatch.*imitation stage 0.*--overwrite"):
+        train(exp, resume=True)
+
+
+class CrashAtMappo(Callback):
+    def on_phase_start(self, trainer, phase):
+        if phase == "mappo":
+            raise Crash
+
+
+def test_a_damaged_imitation_checkpoint_resumes_from_its_copy(dagger_straight, tmp_path):
+    """The stage checkpoints' teacher data is gone once imitation ends: ``imitation.pt`` stands in."""
+    exp = dagger(tmp_path)
+    with pytest.raises(Crash):
+        train(exp, CrashAtMappo())
+    run = Path(exp.train.runs_dir) / "d"
+    newest = checkpoint_files(run / "checkpoints")[-1]
+    assert load_checkpoint(newest)["counters"]["phase"] == "imitation" and not (run / "teacher").exists()
+    newest.write_bytes(newest.read_bytes()[:1000])
+    said = []
+    resumed = Trainer(exp, options=RunOptions(progress=False, resume=True), say=said.append).run()
+    assert any("skipping" in m and newest.name in m for m in said) and any("resuming imitation.pt" in m for m in said)
+    want, got = final_state(dagger_straight), final_state(resumed)
+    assert got[1] == want[1] and all(torch.equal(want[0][k], got[0][k]) for k in want[0])

@@ -113,8 +113,10 @@ def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)  # a full disk must not keep a half file (the previous checkpoint is untouched)
+    except BaseException as exc:
+        tmp.unlink(missing_ok=True)  # a full disk or a signal must not keep a half file (the previous one is untouched)
+        if not isinstance(exc, OSError):
+            raise
         raise CheckpointError(f"{path}: cannot be written ({exc.strerror or exc}); "
                               f"the previous checkpoint is kept") from None
     path.with_name(path.name + ".sha256").unlink(missing_ok=True)  # an earlier file's, now stale

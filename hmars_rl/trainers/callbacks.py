@@ -26,6 +26,9 @@ import signal
 import threading
 from typing import TYPE_CHECKING, Any, Optional
 
+from hmars_rl.errors import StorageError
+from hmars_rl.trainers.imitation import epochs_before, stages
+
 if TYPE_CHECKING:  # the trainer imports this module
     from hmars_rl.trainers.collectors import Rollout
     from hmars_rl.trainers.trainer import Trainer
@@ -123,7 +126,15 @@ class TensorBoard(Callback):
         self.writer = SummaryWriter(str(trainer.run_folder.path))
 
     def on_log(self, trainer, tag, value, step):
-        self.writer.add_scalar(tag, float(value), int(step))
+        try:
+            self.writer.add_scalar(tag, float(value), int(step))
+        except OSError as exc:  # the writer's thread re-raises a failed write (a full disk) here
+            newest = trainer.run_folder.newest()
+            raise StorageError(f"{trainer.run_folder.path}: TensorBoard events cannot be written "
+                               f"({exc.strerror or exc}); "
+                               + (f"the last checkpoint is {newest}: free space, then continue "
+                                  f"with  hmars train --resume --name {trainer.train.name}" if newest else
+                                  "no checkpoint yet: free space and start again")) from None
 
     def close(self, trainer):
         if self.writer is not None:
@@ -142,8 +153,8 @@ class ProgressBar(Callback):
 
         if phase == "imitation":
             tc = trainer.train.teacher
-            self.bar = tqdm(total=tc.bc_epochs + tc.dagger_epochs * tc.dagger_rounds, desc="imitation (epochs)",
-                            disable=not self.enabled)
+            self.bar = tqdm(total=epochs_before(tc, stages(tc)), desc="imitation (epochs)",
+                            initial=epochs_before(tc, trainer.counters.get("stages_done", 0)), disable=not self.enabled)
         else:
             self.bar = tqdm(total=trainer.train.ppo.iterations, initial=trainer.counters["iteration"],
                             desc="MAPPO (iterations)", disable=not self.enabled)
@@ -194,7 +205,8 @@ class Interrupted(KeyboardInterrupt):
 class StopOnSignal(Callback):
     """SIGINT (Ctrl-C) and SIGTERM stop MAPPO after the current iteration, which is then
     checkpointed; the run reports the signal (``hmars train`` exits 130 or 143). During imitation,
-    which has nothing to checkpoint yet, a signal stops the run at once."""
+    whose stages take minutes, a signal stops the run at once: it continues from the last stage's
+    checkpoint (or, before the first, starts again)."""
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -212,7 +224,12 @@ class StopOnSignal(Callback):
     def _handle(self, signum, frame) -> None:
         trainer = self._trainer
         if trainer.counters["phase"] != "mappo":
-            name = signal.Signals(signum).name
+            # an imitation stage takes minutes and its checkpoint needs its end: stop now, losing only this stage
+            name, newest = signal.Signals(signum).name, trainer.run_folder.newest()
+            if newest is not None:
+                raise Interrupted(signum, f"{name} during imitation: the work since the last checkpoint is lost; "
+                                          f"continue from {newest} with  hmars train --resume --name "
+                                          f"{trainer.train.name} (and the same --config)")
             raise Interrupted(signum, f"{name} during imitation, before the first checkpoint: nothing to resume; "
                                       f"the same command starts it again")
         self.signum = signum

@@ -13,6 +13,9 @@ import shutil
 from pathlib import Path
 from typing import Any, Callable, Optional
 
+import numpy as np
+import torch
+
 from hmars_rl.errors import CheckpointError, ConfigError
 from hmars_rl.policies.checkpoint import check_layouts, load_checkpoint, save_checkpoint
 
@@ -56,13 +59,15 @@ def ship(src: str | Path, dst: str | Path) -> Path:
 
 
 class RunFolder:
-    """``runs_dir/name``: ``config.yaml``, TensorBoard events, ``checkpoints/``, ``imitation.pt``, ``eval.json``."""
+    """``runs_dir/name``: ``config.yaml``, TensorBoard events, ``checkpoints/``, ``imitation.pt``, ``eval.json``
+    (and ``teacher/`` while the imitation phase is under way)."""
 
     def __init__(self, runs_dir: str | Path, name: str):
         """:param name: a plain folder name (``TrainConfig.validate`` checks it)."""
         self.name = name
         self.path = Path(runs_dir) / name
         self.checkpoints = self.path / "checkpoints"
+        self.teacher = self.path / "teacher"
 
     def claim(self, *, resume: bool, overwrite: bool) -> None:
         """Make the folder this run's: a new run needs it without checkpoints (``overwrite`` empties it).
@@ -85,10 +90,18 @@ class RunFolder:
         (self.path / "config.yaml").write_text(text)
 
     def latest(self, warn: Callable[[str], None], *, verify: bool = True) -> tuple[Path, dict[str, Any]]:
-        """The newest readable checkpoint, to resume from."""
+        """The newest readable checkpoint, to resume from (``imitation.pt`` where the series holds none newer)."""
         found = latest_good(self.checkpoints, warn=warn, verify=verify)
+        copy = self.path / "imitation.pt"
+        if (found is None or found[1]["counters"]["phase"] == "cloning") and copy.is_file():
+            # newer than any checkpoint taken during imitation (whose teacher data is gone once it ended)
+            try:
+                return copy, load_checkpoint(copy, verify=verify)
+            except CheckpointError as exc:
+                warn(f"skipping {exc}")
         if found is None:
-            raise CheckpointError(f"{self.checkpoints}: no readable checkpoint to resume from")
+            raise CheckpointError(f"{self.checkpoints}: no readable checkpoint to resume from; start the run "
+                                  f"again with --overwrite (deletes the folder's contents)")
         return found
 
     def save(self, payload: dict[str, Any], frames: int, keep: int) -> Path:
@@ -101,8 +114,33 @@ class RunFolder:
         """A copy of the imitation checkpoint ``path`` as ``imitation.pt``, outside the pruned series."""
         return save_checkpoint(self.path / "imitation.pt", load_checkpoint(path))
 
-    def newest(self) -> Path:
-        return checkpoint_files(self.checkpoints)[-1]
+    def newest(self) -> Optional[Path]:
+        """The newest checkpoint of the series (None before the first)."""
+        files = checkpoint_files(self.checkpoints)
+        return files[-1] if files else None
+
+    # The teacher data of a stopped imitation: each stage's new samples in ``teacher/stage_<k>.pt``,
+    # written once (in the checkpoint format: atomic, digest inside), dropped when the phase ends.
+
+    def save_teacher_data(self, stage: int, data: dict[str, np.ndarray]) -> Path:
+        return save_checkpoint(self.teacher / f"stage_{stage}.pt",
+                               {"stage": stage, "data": {k: torch.from_numpy(v) for k, v in data.items()}})
+
+    def load_teacher_data(self, stages: int, *, verify: bool = True) -> list[dict[str, np.ndarray]]:
+        """The new data of stages ``0 .. stages - 1``; :class:`CheckpointError` naming a missing or damaged one."""
+        out = []
+        for k in range(stages):
+            path = self.teacher / f"stage_{k}.pt"
+            try:
+                payload = load_checkpoint(path, verify=verify)
+            except CheckpointError as exc:
+                raise CheckpointError(f"{exc} (the teacher data of imitation stage {k}, which the checkpoint "
+                                      f"continues from: start the run again with --overwrite)") from None
+            out.append({name: v.numpy() for name, v in payload["data"].items()})
+        return out
+
+    def drop_teacher_data(self) -> None:
+        shutil.rmtree(self.teacher, ignore_errors=True)
 
 
 def check_resumable(config: dict, payload: dict, path: Path) -> None:
@@ -115,6 +153,17 @@ def check_resumable(config: dict, payload: dict, path: Path) -> None:
     if payload["config"]["train"]["policy"] != config["train"]["policy"]:
         raise CheckpointError(f"{path}: written with other train.policy sizes "
                               f"({payload['config']['train']['policy']}) than this config's ({config['train']['policy']})")
+    if payload["counters"]["phase"] == "cloning":
+        # the stages still to run must draw the same teacher data as the ones done
+        was, now = payload["config"]["train"], config["train"]
+        changed = [(f"teacher.{k}", was["teacher"].get(k), now["teacher"].get(k))
+                   for k in sorted(set(was["teacher"]) | set(now["teacher"]))]
+        changed += [(k, was[k], now[k]) for k in ("train_maps", "seed")]
+        changed = [c for c in changed if c[1] != c[2]]
+        if changed:
+            key, old, new = changed[0]
+            raise CheckpointError(f"{path}: stopped during imitation with train.{key} {old}, this config has {new}; "
+                                  "resume with the run's own config.yaml")
     check_layouts(payload["spec"], path)
 
 

@@ -23,8 +23,8 @@ channel and its label agree); the learner's goals are restored before it acts.
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import dataclasses
+import multiprocessing
 from typing import Optional
 
 import numpy as np
@@ -160,8 +160,10 @@ def collect(env_config: EnvConfig, job: TeacherJob) -> dict[str, np.ndarray]:
         finally:
             torch.set_num_threads(threads)  # the rollout sets 1 (a worker's share); the trainer's own stays
     else:
-        with cf.ProcessPoolExecutor(max_workers=workers) as pool:
-            parts = list(pool.map(rollout, *zip(*jobs)))
+        # a Pool, not a ProcessPoolExecutor: leaving it terminates the workers, so a signal stops the
+        # run at once instead of waiting for every worker's rollout to end
+        with multiprocessing.Pool(workers) as pool:
+            parts = pool.starmap(rollout, jobs)
     for share, part in zip(shares, parts):
         part["region_world"] = np.asarray(share)[part["region_world"]]
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}

@@ -20,8 +20,9 @@ A training script::
 
 The run folder ``runs/<name>/`` holds ``config.yaml``, TensorBoard events (``charts/``,
 ``losses/``, ``timers/``, per group), ``checkpoints/ckpt_<frames>.pt`` (the last
-``keep_checkpoints``) and ``imitation.pt``. A checkpoint is written after imitation and every
-``checkpoint_every`` MAPPO iterations; it holds the networks, the cloned teacher, the optimiser
+``keep_checkpoints``) and ``imitation.pt``. A checkpoint is written after each imitation stage
+(the teacher's rollout, each DAgger round; phase ``cloning`` until the last, whose checkpoint is
+phase ``imitation``) and every ``checkpoint_every`` MAPPO iterations; it holds the networks, the cloned teacher, the optimiser
 and value normalisers, the simulator's episodes and every random generator, so ``resume``
 continues from the newest readable checkpoint with the same counters and, on a CPU, the same
 numbers as an uninterrupted run.
@@ -44,7 +45,7 @@ from hmars_rl.policies.team import TeamSpec, region_pools
 from hmars_rl.trainers.callbacks import Callback, CallbackList, default_callbacks
 from hmars_rl.trainers.collectors import CollectionJob, make_collector
 from hmars_rl.trainers.config import TrainConfig
-from hmars_rl.trainers.imitation import Imitation
+from hmars_rl.trainers.imitation import Imitation, stages
 from hmars_rl.trainers.mappo import MAPPO
 from hmars_rl.trainers.run import RunFolder, check_resumable
 
@@ -139,7 +140,7 @@ class Trainer:
         self._t_mark = time.perf_counter()
         try:
             self.callbacks.on_start(self)
-            if self.counters["phase"] == "start":
+            if self.counters["phase"] in ("start", "cloning"):
                 self._imitation()
             self._mappo(saved)
             result = {"run": str(self.run_folder.path), "counters": self.counters, "last": dict(self.last),
@@ -161,12 +162,27 @@ class Trainer:
         return saved
 
     def _imitation(self) -> None:
+        c = self.counters
+        done = (self.run_folder.load_teacher_data(c["stages_done"], verify=self.options.verify)
+                if c["phase"] == "cloning" else [])
         self.callbacks.on_phase_start(self, "imitation")
         out = Imitation(self.env, self.train, region_pools(self.core)).run(
-            self.policy, self.log, lambda epoch: self.callbacks.on_epoch_end(self, epoch))
-        self.counters.update(phase="imitation", teacher_samples=out.teacher_samples, teacher_agreement=out.agreement)
+            self.policy, self.log, lambda epoch: self.callbacks.on_epoch_end(self, epoch),
+            done=done, agreement=c.get("teacher_agreement"), on_stage=self._stage_done)
+        c.update(phase="imitation", teacher_samples=out.teacher_samples, teacher_agreement=out.agreement)
+        c.pop("stages_done", None)
         self.say("imitation: teacher agreement " + ", ".join(f"{k} {v:.3f}" for k, v in out.agreement.items()))
-        self.callbacks.on_phase_end(self, "imitation")
+        self.callbacks.on_phase_end(self, "imitation")  # writes the imitation checkpoint
+        self.run_folder.drop_teacher_data()
+
+    def _stage_done(self, stage: int, new: dict, agreement: dict[str, float], samples: int) -> None:
+        """Checkpoint an imitation stage but the last (the imitation checkpoint follows it at once)."""
+        if stage + 1 == stages(self.train.teacher):
+            return
+        self.run_folder.save_teacher_data(stage, new)
+        self.counters.update(phase="cloning", stages_done=stage + 1, teacher_samples=samples,
+                             teacher_agreement=agreement)
+        self.save_checkpoint()
 
     def _mappo(self, saved: Optional[dict]) -> None:
         cfg = self.train
