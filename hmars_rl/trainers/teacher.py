@@ -25,6 +25,9 @@ from __future__ import annotations
 
 import dataclasses
 import multiprocessing
+import multiprocessing.pool
+import signal
+import threading
 from typing import Optional
 
 import numpy as np
@@ -140,6 +143,18 @@ class TeacherJob:
                    tc.dagger_beta if learner is not None else 1.0)
 
 
+def _new_pool(workers: int) -> multiprocessing.pool.Pool:
+    """Worker processes that ignore Ctrl-C, which is the learner's (it stops and terminates them),
+    from their start: a spawned interpreter keeps an ignored SIGINT ignored while it imports."""
+    if threading.current_thread() is not threading.main_thread():
+        return multiprocessing.Pool(workers)
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        return multiprocessing.Pool(workers)
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
 def collect(env_config: EnvConfig, job: TeacherJob) -> dict[str, np.ndarray]:
     """Teacher data from ``job.workers`` processes, each over its share of the maps and environments.
 
@@ -162,7 +177,7 @@ def collect(env_config: EnvConfig, job: TeacherJob) -> dict[str, np.ndarray]:
     else:
         # a Pool, not a ProcessPoolExecutor: leaving it terminates the workers, so a signal stops the
         # run at once instead of waiting for every worker's rollout to end
-        with multiprocessing.Pool(workers) as pool:
+        with _new_pool(workers) as pool:
             parts = pool.starmap(rollout, jobs)
     for share, part in zip(shares, parts):
         part["region_world"] = np.asarray(share)[part["region_world"]]
