@@ -317,10 +317,13 @@ class SearchCore:
         """table[b, flat[b, ...]] for a (B, HW + 1) table and a (B, ...) index."""
         return torch.gather(table, 1, flat.reshape(self.B, -1)).reshape(flat.shape)
 
-    def _move_table_rows(self) -> torch.Tensor:
-        """(B, A) row of every agent in the flattened (world, walk/fly, cell) move table."""
+    def _move_table_rows(self, pos: Optional[torch.Tensor] = None, world: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """(N, A) row of every agent in the flattened (world, walk/fly, cell) move table (default:
+        the agents of every environment where they stand)."""
+        pos = self.pos if pos is None else pos
+        world = self.world_of_env if world is None else world
         kind = self.fly.long()[None, :]
-        return (self.world_of_env[:, None] * 2 + kind) * self.HW + self.pos_flat()
+        return (world[:, None] * 2 + kind) * self.HW + pos[..., 0] * self.W + pos[..., 1]
 
     # ------------------------------------------------------------------ reset
 
@@ -439,14 +442,30 @@ class SearchCore:
         return StepResult(reward.float(), terminated, truncated, newly_confirmed, newly_defused, entropy_drop)
 
     def _move(self, actions: torch.Tensor) -> None:
-        table = self.world_moves.view(-1)
         move = torch.where(actions < self.n_moves, actions, torch.zeros_like(actions))
+        # In place: planner views share this memory.
+        self.pos.copy_(self._advance(self.pos, self.world_of_env, move))
+
+    def _advance(self, pos: torch.Tensor, world: torch.Tensor, move: torch.Tensor) -> torch.Tensor:
+        """(N, A, 2) the cells that move indices ``move`` (N, A) take agents at ``pos`` (N, A, 2) on
+        worlds ``world`` (N,) to: ``speed`` sub-steps each, stopping where a sub-step is illegal."""
+        table = self.world_moves.view(-1)
         delta = _rows(self.move_delta, move)
         for sub in range(int(self.speed.max())):
-            legal = torch.take(table, self._move_table_rows() * self.n_moves + move)
+            legal = torch.take(table, self._move_table_rows(pos, world) * self.n_moves + move)
             go = (self.speed > sub)[None, :] & legal & (move != 0)
-            # In place: planner views share this memory.
-            self.pos.add_(delta * go[..., None])
+            pos = pos + delta * go[..., None]
+        return pos
+
+    def destinations(self, env: int = 0) -> torch.Tensor:
+        """(A, n_moves, 2) the cell each move action (0 = stay) would take each agent of environment
+        ``env`` to in the next step, by the rule :meth:`step` moves with: how a client that moves
+        the humans itself is checked against the simulator's rules."""
+        n = self.n_moves
+        pos = self.pos[env].expand(n, self.A, 2)
+        move = torch.arange(n, device=self.device)[:, None].expand(n, self.A)
+        world = self.world_of_env[env].expand(n)
+        return self._advance(pos, world, move).permute(1, 0, 2)
 
     def _first_copies(self, flat: torch.Tensor) -> torch.Tensor:
         """(B, R) True on one copy of every distinct cell of ``flat`` (for per-cell sums)."""
