@@ -157,6 +157,31 @@ def test_a_session_with_compliant_humans_plays_run_episodes_episode(env):
     assert session.confirmed > 0  # the episode did something
 
 
+def test_sessions_on_one_world_tick_in_parallel_threads_as_they_tick_alone(env):
+    """The sessions of a service share a world (its planner tables) and tick in parallel threads."""
+    worlds = WorldCache(env)
+
+    def play(seed: int, barrier=None) -> list[str]:
+        s = Session(CLIENT_ADAPTER.validate_python(open_message(f"p{seed}", seed)), env, GuidanceConfig(), worlds)
+        out = []
+        while not s.over:
+            if barrier is not None:
+                barrier.wait(30)
+            out.append(canonical(s.tick(CLIENT_ADAPTER.validate_python(follow(s)))["agents"]))
+        return out
+
+    alone = {seed: play(seed) for seed in (11, 12)}
+    together: dict[int, list[str]] = {}
+    barrier = threading.Barrier(2)
+    threads = [threading.Thread(target=lambda k=k: together.__setitem__(k, play(k, barrier))) for k in (11, 12)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join(120)
+    assert len(alone[11]) == len(alone[12]) == STEPS
+    assert together == alone
+
+
 def test_a_refused_tick_changes_nothing_and_names_the_problem(env):
     session = Session(CLIENT_ADAPTER.validate_python(open_message("b")), env, GuidanceConfig(), WorldCache(env))
     good = follow(session)

@@ -60,6 +60,7 @@ The helpers below (claims, entry cells, alternatives) are shared with
 
 from __future__ import annotations
 
+import threading
 from typing import Any, Optional
 
 import numpy as np
@@ -93,15 +94,25 @@ class WorldTables:
     """Per-world arrays every planner call needs, built once: the neighbour table and scratch.
 
     :ivar table: (N, D+1) neighbour table of the free-cell graph (column 0 = stay).
-    :ivar scratch: (N,) int64 filled with -1 (global-to-local maps of sub-graphs).
+    :ivar scratch: (N,) int64 filled with -1 (global-to-local maps of sub-graphs), one per thread.
     :ivar flat: (N,) flat index ``row * W + col`` of each free cell.
     """
 
     def __init__(self, world: World):
         grid = world.grid
         self.table = neighbour_table(grid.graph)
-        self.scratch = np.full(grid.n_free, -1, dtype=np.int64)
         self.flat = (grid.cells[:, 0] * grid.width + grid.cells[:, 1]).astype(np.int64)
+        self._n = grid.n_free
+        self._threads = threading.local()
+
+    @property
+    def scratch(self) -> np.ndarray:
+        # Planners of several sessions on one world plan in parallel threads (hmars serve): a
+        # shared scratch would mix their sub-graphs' index maps.
+        s = getattr(self._threads, "scratch", None)
+        if s is None:
+            s = self._threads.scratch = np.full(self._n, -1, dtype=np.int64)
+        return s
 
 
 #: The cached :class:`WorldTables` of a world.
