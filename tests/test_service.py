@@ -294,6 +294,22 @@ def test_sessions_over_websockets_log_resume_and_analyse(service_config, env):
     assert 0.0 <= analysis["heatmap_share"]["human_0"] <= 1.0 and analysis["heatmap_share"]["human_1"] == 0.0
 
 
+def test_sessions_in_worker_processes_play_as_in_process(service_config, env):
+    """Two sessions placed on two worker processes give the episodes of this process."""
+    cfg = dataclasses.replace(service_config, processes=True, workers=2)
+    service = sessions_of(cfg, env)
+    with ServiceThread(service, start_timeout_s=300) as port:
+        with ServiceClient(f"ws://127.0.0.1:{port}") as client:
+            played = {sid: play_episode(client, open_message(sid, seed), max_ticks=8)
+                      for sid, seed in (("w1", 4), ("w2", 6))}
+        assert sorted(service.workers.owner.values()) == [0, 1]
+    for sid, seed in (("w1", 4), ("w2", 6)):
+        local = Session(CLIENT_ADAPTER.validate_python(open_message(sid, seed)), env, GuidanceConfig(), WorldCache(env))
+        for _ in range(8):
+            local.tick(CLIENT_ADAPTER.validate_python(follow(local)))
+        assert canonical(played[sid]["replies"][-1]) == canonical(local.last_reply)
+
+
 def test_bad_input_gets_an_error_and_leaves_sessions_and_service_running(service_config, env):
     cfg = dataclasses.replace(service_config, max_message_bytes=200_000, max_messages_per_s=20.0, burst=20)
     with ServiceThread(sessions_of(cfg, env)) as port:

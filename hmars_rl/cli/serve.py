@@ -55,6 +55,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--log-dir", default=d.log_dir, help=f"folder of the per-session logs (default {d.log_dir})")
     p.add_argument("--no-resume", action="store_true", help="do not resume the open sessions of --log-dir at start")
     p.add_argument("--workers", type=positive_int, default=d.workers, help=f"planning threads (default {d.workers})")
+    p.add_argument("--processes", action="store_true",
+                   help="run the sessions in --workers processes (every core) instead of threads (one core)")
     p.add_argument("--max-sessions", type=positive_int, default=d.max_sessions, help=f"open sessions at most (default {d.max_sessions})")
     p.add_argument("--torch-threads", type=positive_int, default=1, help="torch threads (default 1: the workers share the cores)")
     p.add_argument("--fsync", action="store_true", help="sync every log line to the disk")
@@ -82,7 +84,8 @@ def service_config(args: argparse.Namespace) -> ServiceConfig:
         if not token:
             raise ConfigError(f"--token-env: ${TOKEN_ENV} is not set or empty")
     cfg = ServiceConfig(host=args.host, port=args.port, token=token, log_dir=args.log_dir, resume=not args.no_resume,
-                        workers=args.workers, max_sessions=args.max_sessions, fsync=args.fsync)
+                        workers=args.workers, max_sessions=args.max_sessions, fsync=args.fsync,
+                        processes=args.processes)
     cfg.validate()
     return cfg
 

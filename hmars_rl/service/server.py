@@ -1,9 +1,10 @@
 """``hmars serve``: sessions over WebSockets (the ``websockets`` library), many at once.
 
 The event loop only reads, checks and routes messages; opening a session and every tick (the
-planner, the guidance, the simulator step and the log line) run in a bounded thread pool
-(:attr:`ServiceConfig.workers`), one at a time per session (a lock each), so a slow session
-never holds up the replies of the others. Per connection:
+planner, the guidance, the simulator step and the log line) run on
+:attr:`ServiceConfig.workers` threads, or as many worker processes with ``processes``
+(:mod:`hmars_rl.service.workers`), one message at a time per session (a lock each), so a slow
+session never holds up the replies of the others. Per connection:
 
 * a shared-secret token (``?token=`` or ``Authorization: Bearer``), when the service has one, is
   checked in the handshake: a wrong or missing one gets HTTP 401 and no connection;
@@ -25,15 +26,12 @@ logged tick.
 from __future__ import annotations
 
 import asyncio
-import concurrent.futures as cf
 import contextlib
 import dataclasses
 import hmac
 import json
-import sys
 import threading
 import time
-import traceback
 import urllib.parse
 import uuid
 from http import HTTPStatus
@@ -46,11 +44,10 @@ from websockets.exceptions import ConnectionClosed
 
 from hmars_rl.config import check, fld
 from hmars_rl.envs.config import EnvConfig
-from hmars_rl.errors import HmarsError
 from hmars_rl.guidance.config import GuidanceConfig
-from hmars_rl.service.log import ReplayError, SessionLog, replay
 from hmars_rl.service.protocol import CLIENT_ADAPTER, OpenMessage
-from hmars_rl.service.session import Session, SessionError, WorldCache
+from hmars_rl.service.session import Session
+from hmars_rl.service.workers import ProcessWorkers, SessionStore, ThreadWorkers
 
 #: WebSocket close code for a wrong token or a flood (RFC 6455: policy violation).
 POLICY_VIOLATION = 1008
@@ -65,13 +62,14 @@ class ServiceConfig:
     token: Optional[str] = fld(None, "shared secret a client must send (?token= or Authorization: Bearer); null: none")
     log_dir: str = fld("out/serve", "folder of the per-session logs (<session>.jsonl)")
     resume: bool = fld(True, "at start, resume every session whose log has no close line")
-    workers: int = fld(2, "threads that run openings and ticks (the planners), at most one per session at a time")
+    workers: int = fld(2, "threads (or processes) that run openings and ticks, at most one per session at a time")
     max_sessions: int = fld(64, "open sessions at most; another open gets a 'busy' error")
     max_message_bytes: int = fld(1 << 20, "larger messages get a 'too_large' error (4x larger: the connection closes)")
     max_messages_per_s: float = fld(200.0, "sustained messages a second per connection before it is closed as a flood")
     burst: int = fld(400, "messages per connection allowed above the rate in a burst")
     max_pending: int = fld(32, "unanswered messages per connection before it is closed as a flood")
     fsync: bool = fld(False, "sync every log line to the disk (survives a power cut, not only a killed service)")
+    processes: bool = fld(False, "run the sessions in `workers` processes (all cores) instead of threads (one core)")
 
     def validate(self) -> None:
         check(0 <= self.port <= 65535, f"port: must lie in [0, 65535], got {self.port}")
@@ -119,17 +117,8 @@ def validation_text(exc: pydantic.ValidationError) -> str:
 _MESSAGE_TAGS = ("open", "tick", "configure", "resume", "close")
 
 
-@dataclasses.dataclass
-class Slot:
-    """A live session with its log and the lock that serialises its messages."""
-
-    session: Session
-    log: SessionLog
-    lock: asyncio.Lock
-
-
 class Service:
-    """The service (module docstring): sessions, their logs and the worker pool.
+    """The service (module docstring): sessions, their logs and the workers that run them.
 
     :param config: where to listen and the limits.
     :param env_config: the simulator config sessions start from (sensors, mines, defusing).
@@ -140,35 +129,25 @@ class Service:
         config.validate()
         guidance.validate()
         self.config, self.env_config, self.guidance = config, env_config, guidance
-        self.worlds = WorldCache(env_config)
-        self.pool = cf.ThreadPoolExecutor(max_workers=config.workers, thread_name_prefix="hmars-serve")
-        self.slots: dict[str, Slot] = {}
         self.log_dir = Path(config.log_dir)
+        # The offline analysis and the tests build sessions in this process alike.
+        self.store = SessionStore(self.log_dir, config.fsync, env_config, guidance)
+        self.workers = (ProcessWorkers(str(self.log_dir), config.fsync, env_config, guidance, config.workers)
+                        if config.processes else ThreadWorkers(self.store, config.workers))
+        self.locks: dict[str, asyncio.Lock] = {}  # one per open session: its messages in order
         self.resumed: dict[str, int] = {}  # session -> lines replayed at start
         self.resume_errors: dict[str, str] = {}
         self._opening: set[str] = set()
 
-    # ------------------------------------------------------------------ sessions
-
     def open_session(self, request: OpenMessage) -> Session:
-        return Session(request, self.env_config, self.guidance, self.worlds)
+        return self.store.open_session(request)
 
-    def resume_logs(self) -> None:
+    async def resume_logs(self) -> None:
         """Replay every open session's log (service start); a log that fails is named and skipped."""
-        if not self.log_dir.is_dir():
-            return
-        for path in sorted(self.log_dir.glob("*.jsonl")):
-            try:
-                session, n = replay(path, self.open_session)
-            except (ReplayError, HmarsError, pydantic.ValidationError) as exc:
-                self.resume_errors[path.stem] = str(exc).splitlines()[0]
-                continue
-            if not session.closed:
-                self.slots[session.id] = Slot(session, SessionLog(path, self.config.fsync), asyncio.Lock())
-                self.resumed[session.id] = n
-
-    async def run_in_pool(self, fn, *args):
-        return await asyncio.get_running_loop().run_in_executor(self.pool, fn, *args)
+        paths = sorted(str(p) for p in self.log_dir.glob("*.jsonl")) if self.log_dir.is_dir() else []
+        if paths:
+            self.resumed, self.resume_errors = await self.workers.resume(paths)
+            self.locks.update({sid: asyncio.Lock() for sid in self.resumed})
 
     async def dispatch(self, raw: Any) -> dict:
         """The reply to one raw WebSocket message (never raises)."""
@@ -191,60 +170,33 @@ class Service:
             msg = CLIENT_ADAPTER.validate_python(payload)
         except pydantic.ValidationError as exc:
             return error_reply("invalid", validation_text(exc), request_id=rid, session=sid)
-        try:
-            if msg.type == "open":
-                return await self.open(msg)
-            slot = self.slots.get(msg.session)
-            if slot is None:
-                raise SessionError("unknown_session", f"session: no open session {msg.session!r}")
-            async with slot.lock:
-                return await self.run_in_pool(self.apply, slot, msg)
-        except SessionError as exc:
-            return error_reply(exc.code, str(exc), request_id=rid, session=sid)
-        except HmarsError as exc:  # a config the message makes (a map that is not found, a bad checkpoint)
-            return error_reply("invalid", str(exc).splitlines()[0], request_id=rid, session=sid)
-        except Exception as exc:  # noqa: BLE001 - one bad message must not take the service down
-            traceback.print_exc(file=sys.stderr)
-            return error_reply("internal", f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}",
-                               request_id=rid, session=sid)
+        if msg.type == "open":
+            outcome = await self.open(msg)
+        elif msg.session not in self.locks:
+            outcome = ("error", "unknown_session", f"session: no open session {msg.session!r}")
+        else:
+            async with self.locks[msg.session]:
+                outcome = await self.workers.apply(msg.session, msg)
+            if msg.type == "close" and outcome[0] == "ok":
+                self.locks.pop(msg.session, None)
+        if outcome[0] == "ok":
+            return outcome[1]
+        return error_reply(outcome[1], outcome[2], request_id=rid, session=sid)
 
-    async def open(self, msg: OpenMessage) -> dict:
+    async def open(self, msg: OpenMessage):
         sid = msg.session or uuid.uuid4().hex[:12]
-        if sid in self.slots or sid in self._opening or (self.log_dir / f"{sid}.jsonl").exists():
-            raise SessionError("session_exists", f"session: {sid!r} exists (resume it, or open another id)")
-        if len(self.slots) + len(self._opening) >= self.config.max_sessions:
-            raise SessionError("busy", f"open: the service holds {self.config.max_sessions} sessions (max_sessions)")
-        msg = msg.model_copy(update={"session": sid})
+        if sid in self.locks or sid in self._opening or (self.log_dir / f"{sid}.jsonl").exists():
+            return ("error", "session_exists", f"session: {sid!r} exists (resume it, or open another id)")
+        if len(self.locks) + len(self._opening) >= self.config.max_sessions:
+            return ("error", "busy", f"open: the service holds {self.config.max_sessions} sessions (max_sessions)")
         self._opening.add(sid)
         try:
-            session = await self.run_in_pool(self.open_session, msg)
-            log = SessionLog(self.log_dir / f"{sid}.jsonl", self.config.fsync)
-            log.write("open", msg.model_dump(mode="json"), session.last_reply)
-            self.slots[sid] = Slot(session, log, asyncio.Lock())
+            outcome = await self.workers.open(msg.model_copy(update={"session": sid}))
+            if outcome[0] == "ok":
+                self.locks[sid] = asyncio.Lock()
         finally:
             self._opening.discard(sid)
-        return session.last_reply
-
-    def apply(self, slot: Slot, msg) -> dict:
-        """One message of an open session, in a worker thread under the session's lock."""
-        s = slot.session
-        if msg.type == "resume":
-            return s.resumed(msg.id)
-        if msg.type == "close":
-            reply = {"type": "closed", "id": msg.id, "session": s.id, "t": s.t}
-            s.closed = True
-            slot.log.write("close", msg.model_dump(mode="json"), reply)
-            slot.log.close()
-            self.slots.pop(s.id, None)
-            return reply
-        if msg.type == "configure":
-            reply = s.configure(msg)
-        else:
-            reply = s.tick(msg)
-            if reply.get("replayed"):
-                return reply
-        slot.log.write(msg.type, msg.model_dump(mode="json"), reply)
-        return reply
+        return outcome
 
     # ------------------------------------------------------------------ connections
 
@@ -290,7 +242,8 @@ class Service:
     @contextlib.asynccontextmanager
     async def running(self):
         """Listen while inside; yields the port (the real one when the config asks for port 0)."""
-        await self.run_in_pool(self.resume_logs) if self.config.resume else None
+        if self.config.resume:
+            await self.resume_logs()
         hard = 4 * self.config.max_message_bytes
         async with serve(self.handler, self.config.host, self.config.port, process_request=self.check_token,
                          max_size=hard, max_queue=self.config.max_pending, compression=None) as server:
@@ -301,11 +254,10 @@ class Service:
                 server.close()
 
     def shutdown(self) -> None:
-        """Close the logs and the pool (the sessions stay resumable from their logs)."""
-        self.pool.shutdown(wait=True, cancel_futures=True)
-        for slot in self.slots.values():
-            slot.log.close()
-        self.slots.clear()
+        """Stop the workers and close the logs (the sessions stay resumable from their logs)."""
+        self.workers.shutdown()
+        self.store.close()
+        self.locks.clear()
 
 
 class ServiceThread:
