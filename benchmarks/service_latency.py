@@ -36,8 +36,11 @@ from pathlib import Path
 
 import numpy as np
 
+from hmars_rl.experiment import load_config
 from hmars_rl.service.client import GuidedHuman, ServiceClient, client_map
 from hmars_rl.service.log import canonical
+from hmars_rl.service.protocol import CLIENT_ADAPTER
+from hmars_rl.service.workers import SessionStore
 
 ROOT = Path(__file__).resolve().parents[1]
 MAP = "Boston_0_256"
@@ -82,9 +85,9 @@ def open_message(session: str, seed: int, max_steps: int = 300) -> dict:
 class Player:
     """One client connection playing one session after another, tick by tick."""
 
-    def __init__(self, url: str, name: str, seed: int, free_cache: dict):
+    def __init__(self, url: str, name: str, seed: int, free_cache: dict, max_steps: int = 300):
         self.client = ServiceClient(url, timeout_s=120)
-        self.name, self.seed, self.free_cache = name, seed, free_cache
+        self.name, self.seed, self.free_cache, self.max_steps = name, seed, free_cache, max_steps
         self.episodes, self.round_trip_s, self.errors, self.lost = 0, [], 0, 0
         self.new_session()
 
@@ -92,7 +95,7 @@ class Player:
         if self.episodes:  # an ended session stays open (resumable) until its client closes it
             self.client.request({"type": "close", "session": self.sid})
         self.sid = f"{self.name}-{self.episodes}"
-        self.msg = open_message(self.sid, self.seed + 1000 * self.episodes)
+        self.msg = open_message(self.sid, self.seed + 1000 * self.episodes, self.max_steps)
         self.state = self.client.request(self.msg)
         if "free" not in self.free_cache:
             self.free_cache["free"] = client_map(self.msg, self.state)
@@ -148,8 +151,30 @@ def run_players(url: str, n: int, ticks: int, pace_s: float, seed: int, free_cac
     return players
 
 
+def in_process(ticks: int) -> dict:
+    """The same session's ticks without the service (planner, guidance, simulator step only),
+    measured now: the round trips above this are the service's own cost at this machine load."""
+    exp = load_config()
+    store = SessionStore(tempfile.mkdtemp(), False, exp.env, exp.guidance)
+    s = store.open_session(CLIENT_ADAPTER.validate_python({**open_message("local", 1), "session": "local"}))
+    humans = {n: GuidedHuman(0.9, seed=10 + i) for i, n in enumerate(["human_0", "human_1"])}
+    free = s.world.grid.free
+    times = []
+    for _ in range(ticks):
+        if s.over:
+            break
+        where = {a["name"]: a["position"] for a in s.state()["agents"]}
+        moves = {n: h.act_on_message(s.guidance[n], where[n], free, s.config.map.connectivity, s.core.defuse_action)
+                 for n, h in humans.items()}
+        msg = CLIENT_ADAPTER.validate_python({"type": "tick", "session": "local", "t": s.t, "humans": moves})
+        t0 = time.perf_counter()
+        s.tick(msg)
+        times.append(time.perf_counter() - t0)
+    return percentiles(times)
+
+
 def latency(args, url: str, free: dict) -> dict:
-    out = {}
+    out = {"in_process_tick": in_process(args.ticks // 2)}
     warm = run_players(url, 1, 20, 0.0, 900, free, "warm")
     warm[0].client.close()
     p = run_players(url, 1, args.ticks, 0.0, 1, free, "one")
@@ -166,7 +191,7 @@ def latency(args, url: str, free: dict) -> dict:
 
 
 def soak(args, url: str, pid: int, free: dict) -> dict:
-    players = [Player(url, f"soak{i}-", 500 + i, free) for i in range(4)]
+    players = [Player(url, f"soak{i}-", 500 + i, free, args.soak_steps) for i in range(4)]
     stop = time.monotonic() + args.soak_s
     samples: list[tuple[float, float]] = []
     t_start = time.monotonic()
@@ -252,7 +277,8 @@ def main() -> int:
     ap.add_argument("--kill-after", type=int, default=30, help="ticks per session before the kill -9")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--processes", action="store_true", help="the service's sessions in worker processes")
-    ap.add_argument("--skip-soak", action="store_true", help="latency and kill -9 only")
+    ap.add_argument("--parts", default="latency,soak,kill", help="which parts to run (comma-separated)")
+    ap.add_argument("--soak-steps", type=int, default=100, help="max_steps of the soak's sessions (each end: close, open anew)")
     ap.add_argument("--json", default="results/service_latency.json")
     args = ap.parse_args()
     global PROCESSES
@@ -264,26 +290,29 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         proc, port = start_service(str(Path(tmp) / "logs"), args.workers)
         url = f"ws://127.0.0.1:{port}"
+        parts = set(args.parts.split(","))
         try:
-            result["latency"] = latency(args, url, free)
-            print(json.dumps(result["latency"], indent=1), flush=True)
-            if not args.skip_soak:
+            if "latency" in parts:
+                result["latency"] = latency(args, url, free)
+                print(json.dumps(result["latency"], indent=1), flush=True)
+            if "soak" in parts:
                 result["soak"] = soak(args, url, proc.pid, free)
                 print(json.dumps({k: v for k, v in result["soak"].items() if k != "rss_samples"}, indent=1), flush=True)
         finally:
             proc.terminate()
             proc.wait(30)
-        result["kill_restart"] = kill_and_resume(args, str(Path(tmp) / "kill_logs"), free)
-        print(json.dumps(result["kill_restart"], indent=1), flush=True)
+        if "kill" in parts:
+            result["kill_restart"] = kill_and_resume(args, str(Path(tmp) / "kill_logs"), free)
+            print(json.dumps(result["kill_restart"], indent=1), flush=True)
     result["load_after"] = os.getloadavg()
-    lat = result["latency"]
+    lat, soaked, kill = result.get("latency"), result.get("soak"), result.get("kill_restart")
     result["targets"] = {
-        "p95_1_session_le_20ms": lat["1_session"]["p95_ms"] <= 20.0,
-        "p95_8_sessions_paced_le_50ms": lat["8_sessions_paced"]["p95_ms"] <= 50.0,
-        "p95_8_sessions_back_to_back_le_50ms": lat["8_sessions_back_to_back"]["p95_ms"] <= 50.0,
-        "soak_growth_le_5pct": result["soak"]["growth"] <= 0.05 if "soak" in result else None,
-        "soak_no_dropped_tick": result["soak"]["dropped"] == 0 and result["soak"]["errors"] == 0 if "soak" in result else None,
-        "kill_resume": result["kill_restart"]["ok"],
+        "p95_1_session_le_20ms": lat["1_session"]["p95_ms"] <= 20.0 if lat else None,
+        "p95_8_sessions_paced_le_50ms": lat["8_sessions_paced"]["p95_ms"] <= 50.0 if lat else None,
+        "p95_8_sessions_back_to_back_le_50ms": lat["8_sessions_back_to_back"]["p95_ms"] <= 50.0 if lat else None,
+        "soak_growth_le_5pct": soaked["growth"] <= 0.05 if soaked else None,
+        "soak_no_dropped_tick": soaked["dropped"] == 0 and soaked["errors"] == 0 if soaked else None,
+        "kill_resume": kill["ok"] if kill else None,
     }
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(result, indent=1) + "\n")

@@ -38,6 +38,7 @@ from hmars_rl.service.server import (  # noqa: E402
     ServiceThread,
 )
 from hmars_rl.service.session import Session, SessionError, WorldCache  # noqa: E402
+from hmars_rl.service.workers import SessionStore  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -281,7 +282,7 @@ def test_sessions_over_websockets_log_resume_and_analyse(service_config, env):
             closed = client.request({"type": "close", "session": "s1"})
             assert closed["type"] == "closed"
 
-    analysis = analyse_log(logs / "s1.jsonl", sessions_of(service_config, env).open_session)
+    analysis = analyse_log(logs / "s1.jsonl", SessionStore(logs, False, env, GuidanceConfig()).open_session)
     replies = results["s1"]["replies"]
     assert analysis["steps"] == len(replies) - 1 and analysis["defused"] == replies[-1]["defused"]
     # Fluency's human idle share against the replies: a step where neither human's cell changed

@@ -30,6 +30,7 @@ from hmars_rl.errors import ConfigError
 from hmars_rl.service.analysis import analyse_log
 from hmars_rl.service.protocol import client_schema, server_schema
 from hmars_rl.service.server import Service, ServiceConfig
+from hmars_rl.service.workers import SessionStore
 
 #: The environment variable a token may come from (a flag would show it in the process list).
 TOKEN_ENV = "HMARS_SERVE_TOKEN"
@@ -54,7 +55,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help=f"require the shared secret in ${TOKEN_ENV} from every client (?token= or Authorization: Bearer)")
     p.add_argument("--log-dir", default=d.log_dir, help=f"folder of the per-session logs (default {d.log_dir})")
     p.add_argument("--no-resume", action="store_true", help="do not resume the open sessions of --log-dir at start")
-    p.add_argument("--workers", type=positive_int, default=d.workers, help=f"planning threads (default {d.workers})")
+    p.add_argument("--workers", type=positive_int, default=d.workers, help=f"planning threads, or processes with --processes (default {d.workers})")
     p.add_argument("--processes", action="store_true",
                    help="run the sessions in --workers processes (every core) instead of threads (one core)")
     p.add_argument("--max-sessions", type=positive_int, default=d.max_sessions, help=f"open sessions at most (default {d.max_sessions})")
@@ -118,15 +119,15 @@ def run(args: argparse.Namespace) -> int:
     exp.env.validate()
     cfg = service_config(args)
     torch.set_num_threads(args.torch_threads)
-    service = Service(cfg, exp.env, exp.guidance)
     if args.analyse:
         if not Path(args.analyse).is_file():
             raise ConfigError(f"--analyse: no such file {args.analyse}")
-        result = analyse_log(args.analyse, service.open_session)
-        service.shutdown()
+        store = SessionStore(cfg.log_dir, False, exp.env, exp.guidance)
+        result = analyse_log(args.analyse, store.open_session)
         print(json.dumps(result, indent=1))
         write_json(args.json, result)
         return 0
+    service = Service(cfg, exp.env, exp.guidance)
     check_outputs(args, folders=("log_dir",))
     try:
         asyncio.run(serve_until_signal(service))
