@@ -29,7 +29,7 @@ from hmars_rl.guidance.streams import TeamGuidance  # noqa: E402
 from hmars_rl.rollout.episode import make_episode, run_episode  # noqa: E402
 from hmars_rl.service.analysis import analyse_log  # noqa: E402
 from hmars_rl.service.client import GuidedHuman, ServiceClient, play_episode  # noqa: E402
-from hmars_rl.service.log import canonical  # noqa: E402
+from hmars_rl.service.log import canonical, replay  # noqa: E402
 from hmars_rl.service.protocol import CLIENT_ADAPTER, client_schema, server_schema  # noqa: E402
 from hmars_rl.service.server import (  # noqa: E402
     POLICY_VIOLATION,
@@ -181,6 +181,24 @@ def test_sessions_on_one_world_tick_in_parallel_threads_as_they_tick_alone(env):
         th.join(120)
     assert len(alone[11]) == len(alone[12]) == STEPS
     assert together == alone
+
+
+def test_a_learned_team_session_replays_from_its_log(tmp_path, env):
+    """The learned planner behind a session, and its log replayed (as a restart does) to the
+    same state: resume needs every planner to be deterministic for a seed."""
+    store = SessionStore(tmp_path / "logs", False, env, GuidanceConfig())
+    msg = open_message("L", 2, planner="learned", checkpoint=str(ROOT / "checkpoints" / "default.pt"))
+    store.open(CLIENT_ADAPTER.validate_python(msg))
+    session = store.sessions["L"][0]
+    for _ in range(6):
+        store.apply("L", CLIENT_ADAPTER.validate_python(follow(session)))
+    store.close()
+    again, lines = replay(tmp_path / "logs" / "L.jsonl", store.open_session)
+    assert lines == 7 and again.t == 6
+    assert canonical(again.last_reply) == canonical(session.last_reply)
+    with pytest.raises(SessionError, match="needs a checkpoint"):
+        Session(CLIENT_ADAPTER.validate_python(open_message("M", planner="learned")), env, GuidanceConfig(),
+                WorldCache(env))
 
 
 def test_a_refused_tick_changes_nothing_and_names_the_problem(env):
