@@ -109,13 +109,16 @@ class _Readings:
         self.llr_pos = torch.tensor([float(x) for x, _ in llr], dtype=torch.float32, device=dev).nan_to_num(0.0).clamp(-cap, cap)
         self.llr_neg = torch.tensor([float(y) for _, y in llr], dtype=torch.float32, device=dev).nan_to_num(0.0).clamp(-cap, cap)
 
-    def cells(self, core: "SearchCore", pos_flat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Flat cells (B, R) read this step (unseen ones point to the dummy slot) and the seen mask."""
+    def cells(self, core: "SearchCore", pos_flat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Flat cells (B, R) read this step (unseen ones point to the dummy slot), the seen mask
+        and the cells' indices into the flattened (B * (HW + 1)) per-cell tables."""
         base = core.world_base[:, None]
-        seen = torch.cat([_rows(self.tables[g], base + pos_flat[:, core.group_slices[g]]).reshape(core.B, -1)
-                          for g in self.groups], 1)
-        flat = torch.where(seen, torch.index_select(pos_flat, 1, self.agent) + self.offset, core.HW)
-        return flat, seen
+        parts = [_rows(self.tables[g], base + pos_flat[:, core.group_slices[g]]).reshape(core.B, -1)
+                 for g in self.groups]
+        seen = parts[0] if len(parts) == 1 else torch.cat(parts, 1)
+        flat = torch.index_select(pos_flat, 1, self.agent).add_(self.offset)
+        flat = torch.where(seen, flat, core.dummy_slot)
+        return flat, seen, flat + core.row_base
 
 
 class SearchCore:
@@ -260,6 +263,15 @@ class SearchCore:
         self._scratch = torch.zeros(B, self.HW + 1, device=dev)
         self._order = torch.zeros(B, 0, device=dev)
         self._mask: Optional[torch.Tensor] = None
+        # Flat views of the per-cell tables: the step reads and writes them through one index
+        # into the (B * (HW + 1)) memory (index_select is several times faster than gather).
+        self.row_base = torch.arange(B, device=dev)[:, None] * (self.HW + 1)
+        self.dummy_slot = torch.tensor(self.HW, device=dev)
+        # The drones' information per cell (region_information's input), refreshed lazily
+        # where the belief changed since (``_touched``: flat indices), or wholly (``None``).
+        self._info: Optional[torch.Tensor] = None
+        self._touched: list[torch.Tensor] = []
+        self._touched_n = 0
 
     # ------------------------------------------------------------------ save / restore
 
@@ -282,6 +294,7 @@ class SearchCore:
         self.torch_rng.set_state(state["torch_rng"])
         self.np_rng.bit_generator.state = state["np_rng"]
         self._mask = None
+        self._info = None
 
     # ------------------------------------------------------------------ helpers
 
@@ -342,6 +355,7 @@ class SearchCore:
         prior = torch.stack([self._prior(int(w)) for w in self.world_of_env[idx].tolist()])
         self.belief[idx] = 0
         self.belief[idx, : self.HW] = prior
+        self._touch_rows(idx)
         # Mines: n_targets distinct cells drawn with weights = prior (so the prior is the belief).
         self.mine_cell[idx] = torch.multinomial(prior, self.config.targets.n_targets, replacement=False, generator=self.torch_rng)
         self.target[idx] = False
@@ -417,9 +431,9 @@ class SearchCore:
         """
         actions = torch.as_tensor(actions, device=self.device).long().reshape(self.B, self.A)
         in_range = (actions >= 0) & (actions < self.n_actions)
-        safe = torch.where(in_range, actions, torch.zeros_like(actions))
+        safe = actions * in_range
         ok = in_range & torch.gather(self.action_mask(), 2, safe[..., None])[..., 0]
-        actions = torch.where(ok, safe, torch.zeros_like(safe))
+        actions = safe * ok
         self.last_action.copy_(actions)
         self._move(actions)
         pos_flat = self.pos_flat()
@@ -442,17 +456,40 @@ class SearchCore:
         table = self.world_moves.view(-1)
         move = torch.where(actions < self.n_moves, actions, torch.zeros_like(actions))
         delta = _rows(self.move_delta, move)
+        moving = move != 0
         for sub in range(int(self.speed.max())):
             legal = torch.take(table, self._move_table_rows() * self.n_moves + move)
-            go = (self.speed > sub)[None, :] & legal & (move != 0)
+            go = (self.speed > sub)[None, :] & legal & moving
             # In place: planner views share this memory.
             self.pos.add_(delta * go[..., None])
 
-    def _first_copies(self, flat: torch.Tensor) -> torch.Tensor:
-        """(B, R) True on one copy of every distinct cell of ``flat`` (for per-cell sums)."""
-        order = self._arange_like(flat)
-        self._scratch.scatter_(1, flat, order)
-        return self.lookup(self._scratch, flat) == order
+    def _read(self, table: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        """``table[b, cell]`` of a (B, HW + 1) table at flat indices ``idx`` (:meth:`_Readings.cells`)."""
+        return torch.index_select(table.view(-1), 0, idx.view(-1)).view(idx.shape)
+
+    def _write(self, table: torch.Tensor, idx: torch.Tensor, values: torch.Tensor) -> None:
+        """``table[b, cell] = values`` at flat indices ``idx``; of repeated cells the last copy wins."""
+        table.view(-1).scatter_(0, idx.view(-1), values.reshape(-1))
+
+    def _touch(self, idx: torch.Tensor) -> None:
+        """Note that the belief changed at flat indices ``idx``: the per-cell caches refresh there."""
+        if self._info is None:
+            return
+        self._touched.append(idx.reshape(-1))
+        self._touched_n += idx.numel()
+        if self._touched_n > self._info.numel() // 4:  # cheaper to recompute all at once
+            self._info = None
+
+    def _touch_rows(self, envs: torch.Tensor) -> None:
+        if self._info is not None:
+            cells = torch.arange(self.HW + 1, device=self.device)
+            self._touch(self.row_base[envs] + cells)
+
+    def _first_copies(self, idx: torch.Tensor) -> torch.Tensor:
+        """(B, R) True on one copy of every distinct cell of ``idx`` (for per-cell sums)."""
+        order = self._arange_like(idx)
+        self._write(self._scratch, idx, order)
+        return self._read(self._scratch, idx) == order
 
     def _arange_like(self, flat: torch.Tensor) -> torch.Tensor:
         n = flat.shape[1]
@@ -460,7 +497,7 @@ class SearchCore:
             self._order = torch.arange(n, device=self.device, dtype=torch.float32).expand(self.B, n).contiguous()
         return self._order[:, :n]
 
-    def _sense(self, flat: torch.Tensor, seen: torch.Tensor) -> torch.Tensor:
+    def _sense(self, flat: torch.Tensor, seen: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
         """Noisy readings of every agent's footprint, fused by adding log-likelihood ratios;
         returns the (B,) entropy removed.
 
@@ -469,31 +506,36 @@ class SearchCore:
         whose values are never read back.
         """
         rd = self.sensing
-        p = self.lookup(self.belief, flat)
-        mine = self.lookup(self.target, flat)
+        p = self._read(self.belief, idx)
+        mine = self._read(self.target, idx)
         u = torch.rand(flat.shape, generator=self.torch_rng, device=self.device)
         llr = torch.where(u < torch.where(mine, rd.pd, rd.pfa), rd.llr_pos, rd.llr_neg)
-        # include_self=False: each touched cell receives exactly this step's summed evidence.
-        self._evidence.scatter_reduce_(1, flat, llr, "sum", include_self=False)
-        p_new = bel.update_odds(p, self.lookup(self._evidence, flat))
-        self.belief.scatter_(1, flat, p_new)
-        self.searched.scatter_(1, flat, seen)
+        # Each touched cell receives exactly this step's summed evidence, in reading order.
+        evidence = self._evidence.view(-1)
+        evidence.scatter_(0, idx.view(-1), 0.0)
+        evidence.scatter_add_(0, idx.view(-1), llr.view(-1))
+        p_new = bel.update_odds(p, self._read(self._evidence, idx))
+        self._write(self.belief, idx, p_new)
+        self._write(self.searched, idx, seen)
         self.searched[:, self.HW] = False
-        once = self._first_copies(flat) & seen
+        self._touch(idx)
+        once = self._first_copies(idx) & seen
         return ((bel.binary_entropy(p) - bel.binary_entropy(p_new)) * once).sum(1)
 
-    def _confirm(self, flat: torch.Tensor, seen: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _confirm(self, flat: torch.Tensor, seen: torch.Tensor, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Certain sight within the confirm radius: p -> 1 on mines, 0 elsewhere.
 
         Returns the (B,) entropy removed (a certain cell has none left) and the (B,) count of
         newly confirmed mines.
         """
-        p = self.lookup(self.belief, flat)
-        truth = self.lookup(self.target, flat)
-        self.belief.scatter_(1, flat, truth.float())
+        p = self._read(self.belief, idx)
+        truth = self._read(self.target, idx)
+        self._write(self.belief, idx, truth.float())
         self.belief[:, self.HW] = 0
-        drop = (bel.binary_entropy(p) * (self._first_copies(flat) & seen)).sum(1)
-        hit = ((self.mine_cell[:, :, None] == flat[:, None, :]) & seen[:, None, :]).any(-1)
+        self._touch(idx)
+        drop = (bel.binary_entropy(p) * (self._first_copies(idx) & seen)).sum(1)
+        # Unseen readings point to the dummy slot, which holds no mine.
+        hit = (self.mine_cell[:, :, None] == flat[:, None, :]).any(-1)
         new = hit & ~self.mine_confirmed & ~self.mine_defused
         self.mine_confirmed |= new
         return drop, new.sum(1)
@@ -509,6 +551,7 @@ class SearchCore:
         self.belief.scatter_(1, cells, torch.zeros_like(cells, dtype=self.belief.dtype))
         self.target.scatter_(1, cells, torch.zeros_like(cells, dtype=torch.bool))
         self.target[:, self.HW] = False
+        self._touch(cells + self.row_base)
         return done.sum(1)
 
     # ------------------------------------------------------------------ observations
