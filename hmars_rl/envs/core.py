@@ -186,6 +186,7 @@ class SearchCore:
         # (A, A) float: 1 where agents i != j belong to the same group (see mates_goals).
         same = self.is_drone[:, None] == self.is_drone[None, :]
         self.mates = (same & ~torch.eye(len(self.agent_group), dtype=torch.bool, device=dev)).float()
+        self.mate_lists = [torch.nonzero(row).view(-1).tolist() for row in self.mates.cpu()]
         self.move_delta = torch.as_tensor(MOVES[: self.n_moves].copy(), device=dev)
         r = self.config.observation.window_radius
         dr, dc = torch.meshgrid(torch.arange(-r, r + 1, device=dev), torch.arange(-r, r + 1, device=dev), indexing="ij")
@@ -220,6 +221,8 @@ class SearchCore:
         self.confirming = _Readings(self, confirm, with_sight=True) if confirm else None
         self._goal_dist: Optional[torch.Tensor] = None
         self._region_images: Optional[torch.Tensor] = None
+        self._block_slot_table: Optional[torch.Tensor] = None
+        self._obstacles_pooled: Optional[torch.Tensor] = None
 
     def goal_distance_table(self) -> torch.Tensor:
         """(n_worlds * max_regions + 1, HW + 1) path distance of every cell to each finest region.
@@ -272,6 +275,8 @@ class SearchCore:
         self._info: Optional[torch.Tensor] = None
         self._touched: list[torch.Tensor] = []
         self._touched_n = 0
+        self._occupancy = torch.zeros(B, self.HW + 1, device=dev)  # kept all zero between windows
+        self._ones_ba = torch.ones(B, A, device=dev)
 
     # ------------------------------------------------------------------ save / restore
 
@@ -573,6 +578,28 @@ class SearchCore:
         g = self.config.observation.global_size
         return F.adaptive_avg_pool2d(images, (g, g))
 
+    def _small_blocks(self) -> Optional[tuple[int, int]]:
+        """:meth:`_pool_blocks` where :func:`block_mean` sums strided slices (at most
+        ``_SLICED_BLOCK_CELLS`` cells a block): there a pooled 0/1 image is its block counts
+        divided once, so counts computed another way give its numbers bit for bit."""
+        blocks = self._pool_blocks()
+        return blocks if blocks and blocks[0] * blocks[1] <= _SLICED_BLOCK_CELLS else None
+
+    def _pool_mask(self, mask: torch.Tensor) -> torch.Tensor:
+        """(B, H, W) bool -> (B, G, G): :meth:`_pool` of the mask as a float image."""
+        blocks = self._small_blocks()
+        if blocks is None:
+            return self._pool(mask.float()[:, None])[:, 0]
+        (kh, kw), g = blocks, self.config.observation.global_size
+        # Counts of at most 16 fit a byte; strided byte slices add several times faster than a sum.
+        cells = mask.view(torch.uint8).reshape(mask.shape[0], g, kh, g, kw)
+        counts = cells[:, :, 0, :, 0].clone()
+        for i in range(kh):
+            for j in range(kw):
+                if i or j:
+                    counts += cells[:, :, i, :, j]
+        return counts.float() / (kh * kw)
+
     def _agent_maps(self, which: torch.Tensor) -> torch.Tensor:
         """(B, G, G) count of the agents selected by ``which`` (A,) on the pooled grid."""
         g = self.config.observation.global_size
@@ -602,13 +629,26 @@ class SearchCore:
         """(B, max_regions) the drones' region objective: the expected entropy reduction of one drone
         reading, summed over each region's cells, in bits (H-MARS's phase 2 for drones, ``M_R``);
         the rows of environments ``envs`` only, when given."""
+        return self._region_sums(self._env_rows(self._cell_information(), envs), envs)
+
+    def _information_bits(self, belief: torch.Tensor) -> torch.Tensor:
         d = self.config.drones
-        belief = self._env_rows(self.belief, envs)
         # Bits, not the nats of rules.cell_information: this is an input channel of the trained
         # region policy (the shipped checkpoint learned on bits), so its scale stays. Converted
         # per cell, before the region sums, so that the numbers stay those it was trained on.
-        bits = rules.cell_information(belief, d.pd, d.pfa) / math.log(2.0)
-        return self._region_sums(bits, envs)
+        return rules.cell_information(belief, d.pd, d.pfa) / math.log(2.0)
+
+    def _cell_information(self) -> torch.Tensor:
+        """(B, HW + 1) :meth:`_information_bits` of the belief, recomputed only where the belief
+        changed since the last call (about 126 cells per env and step instead of all: the
+        formula is elementwise, so a cell's number does not depend on which others are computed)."""
+        if self._info is None:
+            self._info = self._information_bits(self.belief)
+        elif self._touched:
+            idx = torch.cat(self._touched) if len(self._touched) > 1 else self._touched[0]
+            self._info.view(-1).scatter_(0, idx, self._information_bits(torch.index_select(self.belief.view(-1), 0, idx)))
+        self._touched, self._touched_n = [], 0
+        return self._info
 
     def mates_goals(self) -> torch.Tensor:
         """(B, A, G, G) per agent, the pooled number of *other* agents of its group whose goal region
@@ -619,14 +659,22 @@ class SearchCore:
         """
         B, A = self.B, self.A
         goal = self.goal_region
-        if self._pool_blocks():
-            slot = torch.where(goal >= 0, goal, torch.full_like(goal, self.max_regions))
-            pooled = self.region_images()[self.world_of_env[:, None], slot]  # (B, A, G, G)
-        else:
+        if not self._pool_blocks():
             region = self.region[:, : self.HW]
             heading = ((region[:, None, :] == goal[:, :, None]) & (goal[:, :, None] >= 0)).float()  # (B, A, HW)
             pooled = self._pool(heading.view(B, A, self.H, self.W))
-        return torch.einsum("ij,bjgh->bigh", self.mates, pooled)
+            return torch.einsum("ij,bjgh->bigh", self.mates, pooled)
+        images = self.region_images()
+        slot = torch.where(goal >= 0, goal, torch.full_like(goal, self.max_regions))
+        rows = self.world_of_env[:, None] * images.shape[1] + slot
+        pooled = torch.index_select(images.view(-1, images.shape[2] * images.shape[3]), 0, rows.view(-1))
+        pooled = pooled.view(B, A, *images.shape[2:])
+        # The mates' images added in agent order (for up to two mates any order gives the same numbers).
+        out = torch.zeros_like(pooled)
+        for i, mates in enumerate(self.mate_lists):
+            for j in mates:
+                out[:, i] += pooled[:, j]
+        return out
 
     def region_images(self) -> torch.Tensor:
         """(n_worlds, max_regions + 1, G, G): each finest region's cells pooled as :meth:`_pool`
@@ -649,6 +697,15 @@ class SearchCore:
             self._region_images = counts / (kh * kw)
         return self._region_images
 
+    def _block_slots(self) -> torch.Tensor:
+        """(n_worlds, kh * kw, G * G) region slot (:meth:`_region_slots`) of the cell (i, j) of each
+        pooled pixel's block, the cells in the order :func:`block_mean` adds them."""
+        if self._block_slot_table is None:
+            (kh, kw), g = self._small_blocks(), self.config.observation.global_size
+            slots = self._region_slots(self.world_region[:, : self.HW]).view(-1, g, kh, g, kw)
+            self._block_slot_table = slots.permute(0, 2, 4, 1, 3).reshape(len(self.worlds), kh * kw, g * g).contiguous()
+        return self._block_slot_table
+
     def observe(self) -> dict[str, torch.Tensor]:
         """The PMF-image observations of every agent and the critics' global state.
 
@@ -670,21 +727,40 @@ class SearchCore:
 
     def pooled_maps(self) -> torch.Tensor:
         """(B, 3, G, G) pooled belief, obstacles and searched: shared by images and state."""
-        obstacles = (~self.free[:, : self.HW]).float().view(self.B, 1, self.H, self.W)
-        return self._pool(torch.cat([self.grid_view(self.belief)[:, None], obstacles,
-                                     self.grid_view(self.searched).float()[:, None]], 1))
+        g = self.config.observation.global_size
+        out = torch.empty(self.B, 3, g, g, device=self.device)
+        out[:, 0] = self._pool(self.grid_view(self.belief)[:, None])[:, 0]
+        out[:, 1] = torch.index_select(self._obstacle_images(), 0, self.world_of_env)
+        out[:, 2] = self._pool_mask(self.grid_view(self.searched))
+        return out
+
+    def _obstacle_images(self) -> torch.Tensor:
+        """(n_worlds, G, G) each world's pooled obstacles (the map is static: pooled once)."""
+        if self._obstacles_pooled is None:
+            obstacles = (~self.world_free[:, : self.HW]).float().view(-1, 1, self.H, self.W)
+            self._obstacles_pooled = self._pool(obstacles)[:, 0].contiguous()
+        return self._obstacles_pooled
 
     def _team_maps(self) -> tuple[torch.Tensor, torch.Tensor]:
         return self._agent_maps(self.is_drone), self._agent_maps(~self.is_drone)
 
     def observe_images(self, pooled: Optional[torch.Tensor] = None) -> tuple[torch.Tensor, torch.Tensor]:
         """``global`` (B, A, 5, G, G) and ``regional`` (B, A, 4, G, G): the region policy's input
-        (views into one tensor of :meth:`region_inputs` for every agent)."""
-        g = self.config.observation.global_size
-        b = torch.arange(self.B, device=self.device).repeat_interleave(self.A)  # every (env, agent), row-major
-        a = torch.arange(self.A, device=self.device).repeat(self.B)
-        images = self.region_inputs(b, a, pooled).view(self.B, self.A, -1, g, g)
-        return images[:, :, : self.GLOBAL_CHANNELS], images[:, :, self.GLOBAL_CHANNELS :]
+        (views into one tensor; every agent's rows of :meth:`region_inputs`)."""
+        B, A, g, nglob = self.B, self.A, self.config.observation.global_size, self.GLOBAL_CHANNELS
+        pooled = self.pooled_maps() if pooled is None else pooled
+        drones, humans = self._team_maps()
+        # The per-environment channels are broadcast over the agents: written once each.
+        out = torch.empty(B, A, nglob + self.REGIONAL_CHANNELS, g, g, device=self.device)
+        out[:, :, :2] = pooled[:, None, :2]
+        out[:, :, 2] = drones[:, None]
+        out[:, :, 3] = humans[:, None]
+        selves = self._all_agent_pixels()
+        out[:, :, nglob - 1] = selves
+        out[:, :, nglob : nglob + 2] = self._regional_maps(None)[:, None]
+        out[:, :, nglob + 2] = self.mates_goals()
+        out[:, :, nglob + 3] = selves
+        return out[:, :, :nglob], out[:, :, nglob:]
 
     def region_inputs(self, b: torch.Tensor, a: torch.Tensor, pooled: Optional[torch.Tensor] = None) -> torch.Tensor:
         """(D, 9, G, G) ``global`` then ``regional`` channels (:attr:`IMAGE_LAYOUT`) of agent ``a[i]``
@@ -716,19 +792,41 @@ class SearchCore:
         out.scatter_(1, self._pixel_of(self.pos[b, a])[:, None], 1.0)
         return out.view(-1, g, g)
 
+    def _all_agent_pixels(self) -> torch.Tensor:
+        """(B, A, G, G) :meth:`_agent_pixels` of every agent."""
+        g = self.config.observation.global_size
+        out = torch.zeros(self.B * self.A, g * g, device=self.device)
+        out.scatter_(1, self._pixel_of(self.pos).view(-1, 1), 1.0)
+        return out.view(self.B, self.A, g, g)
+
     def _pixel_of(self, cells: torch.Tensor) -> torch.Tensor:
         """Flat pooled pixel (row-major in G x G) of (..., 2) cells, as :meth:`_pool` pools them."""
         g = self.config.observation.global_size
         return ((cells[..., 0] * g) // self.H) * g + (cells[..., 1] * g) // self.W
 
-    def _regional_maps(self, envs: torch.Tensor) -> torch.Tensor:
-        """(E, 2, G, G) of environments ``envs``: each cell painted with its finest region's
-        expected mines and the drones' information of the region, then pooled."""
+    def _regional_maps(self, envs: Optional[torch.Tensor]) -> torch.Tensor:
+        """(E, 2, G, G) of environments ``envs`` (all when None): each cell painted with its finest
+        region's expected mines and the drones' information of the region, then pooled."""
         per_region = torch.stack([self.region_expected_targets(envs), self.region_information(envs)], 1)  # (E, 2, R)
-        pad = torch.zeros(len(envs), 2, 1, device=self.device)
-        slots = self.region_slot[envs][:, None].expand(-1, 2, -1)
-        painted = torch.gather(torch.cat([per_region, pad], 2), 2, slots)  # (E, 2, HW + 1)
-        return self._pool(painted[:, :, : self.HW].reshape(len(envs), 2, self.H, self.W))
+        n = per_region.shape[0]
+        padded = torch.cat([per_region, torch.zeros(n, 2, 1, device=self.device)], 2)
+        blocks = self._small_blocks()
+        if blocks is None:
+            slots = self._env_rows(self.region_slot, envs)[:, None].expand(-1, 2, -1)
+            painted = torch.gather(padded, 2, slots)  # (E, 2, HW + 1)
+            return self._pool(painted[:, :, : self.HW].reshape(n, 2, self.H, self.W))
+        # Pool without painting: add each block's cells' region values in block_mean's order.
+        (kh, kw), g = blocks, self.config.observation.global_size
+        worlds = self._env_rows(self.world_of_env, envs)
+        slots = self._block_slots()
+        if len(self.worlds) == 1:
+            slots = slots.expand(n, -1, -1)
+        else:
+            slots = torch.index_select(slots, 0, worlds)
+        total = torch.gather(padded, 2, slots[:, None, 0].expand(-1, 2, -1))
+        for k in range(1, kh * kw):
+            total = total + torch.gather(padded, 2, slots[:, None, k].expand(-1, 2, -1))
+        return (total / (kh * kw)).view(n, 2, g, g)
 
     def observe_windows(self) -> tuple[torch.Tensor, torch.Tensor]:
         """``window`` (B, A, 7, K, K) and ``action_mask`` (B, A, n_actions): the cell policy's input."""
@@ -739,33 +837,53 @@ class SearchCore:
         B, g = self.B, self.config.observation.global_size
         pooled = self.pooled_maps() if pooled is None else pooled
         drones, humans = self._team_maps()
-        open_mines = torch.zeros(B, self.HW + 1, device=self.device)
-        open_cells = torch.where(self.mine_confirmed & ~self.mine_defused, self.mine_cell, torch.full_like(self.mine_cell, self.HW))
-        open_mines.scatter_(1, open_cells, torch.ones_like(open_cells, dtype=torch.float32))
-        time_left = (1 - self.t.float() / self.config.max_steps).view(B, 1, 1, 1).expand(B, 1, g, g)
-        return torch.cat([pooled[:, :2], drones[:, None], humans[:, None],
-                          self._pool(self.grid_view(open_mines)[:, None]), pooled[:, 2:3], time_left], 1)
+        out = torch.empty(B, self.STATE_CHANNELS, g, g, device=self.device)
+        out[:, :2] = pooled[:, :2]
+        out[:, 2] = drones
+        out[:, 3] = humans
+        out[:, 4] = self._open_mines_image()
+        out[:, 5] = pooled[:, 2]
+        out[:, 6] = (1 - self.t.float() / self.config.max_steps).view(B, 1, 1)
+        return out
+
+    def _open_mines_image(self) -> torch.Tensor:
+        """(B, G, G) the pooled 0/1 image of the confirmed, not yet defused mines."""
+        B, g = self.B, self.config.observation.global_size
+        open_mine = self.mine_confirmed & ~self.mine_defused
+        blocks = self._small_blocks()
+        if blocks is not None:
+            pixel = self._pixel_of(torch.stack([self.mine_cell // self.W, self.mine_cell % self.W], -1))
+            counts = torch.zeros(B, g * g, device=self.device).scatter_add_(1, pixel, open_mine.float())
+            return (counts / (blocks[0] * blocks[1])).view(B, g, g)
+        image = torch.zeros(B, self.HW + 1, device=self.device)
+        open_cells = torch.where(open_mine, self.mine_cell, torch.full_like(self.mine_cell, self.HW))
+        image.scatter_(1, open_cells, torch.ones_like(open_cells, dtype=torch.float32))
+        return self._pool(self.grid_view(image)[:, None])[:, 0]
 
     def _windows(self) -> torch.Tensor:
         B, A = self.B, self.A
         k = 2 * self.config.observation.window_radius + 1
         cells = self.pos[:, :, None, :] + self.window_offsets  # (B, A, K*K, 2)
         flat = self.flat(cells)
-        occupancy = torch.zeros(B, self.HW + 1, device=self.device)
-        occupancy.scatter_add_(1, self.flat(self.pos), torch.ones(B, A, device=self.device))
+        idx = flat.view(B, -1) + self.row_base
+        # Teammates: count the agents per cell in a scratch table, read, then clear it again.
+        at = self.pos_flat() + self.row_base
+        occupancy = self._occupancy.view(-1)
+        occupancy.index_add_(0, at.view(-1), self._ones_ba.view(-1))
+        teammates = self._read(self._occupancy, idx).view(flat.shape)
+        occupancy.index_fill_(0, at.view(-1), 0.0)
         own = (cells[..., 0] == self.pos[:, :, None, 0]) & (cells[..., 1] == self.pos[:, :, None, 1])
-        region = self.lookup(self.region, flat)
+        region = self._read(self.region, idx).view(flat.shape)
         goal = (region == self.goal_region[:, :, None]) & (self.goal_region[:, :, None] >= 0)
-        chans = [
-            self.lookup(self.belief, flat),
-            (~self.lookup(self.free, flat)).float(),
-            self.lookup(self.searched, flat).float(),
-            self.lookup(occupancy, flat) - own.float(),
-            goal.float(),
-            self._goal_progress(flat),
-            self._mate_progress(cells),
-        ]
-        return torch.stack(chans, 2).view(B, A, len(chans), k, k)
+        out = torch.empty(B, A, len(self.WINDOW_LAYOUT), flat.shape[-1], device=self.device)
+        out[:, :, 0] = self._read(self.belief, idx).view(flat.shape)
+        out[:, :, 1] = ~self._read(self.free, idx).view(flat.shape)
+        out[:, :, 2] = self._read(self.searched, idx).view(flat.shape)
+        out[:, :, 3] = teammates - own.float()
+        out[:, :, 4] = goal
+        out[:, :, 5] = self._goal_progress(flat)
+        out[:, :, 6] = self._mate_progress(cells)
+        return out.view(B, A, len(self.WINDOW_LAYOUT), k, k)
 
     def _goal_progress(self, flat: torch.Tensor) -> torch.Tensor:
         """(B, A, K*K) how much nearer the goal region each window cell is than the agent, in
@@ -778,7 +896,8 @@ class SearchCore:
         has_goal = self.goal_region >= 0
         row = torch.where(has_goal, self.world_of_env[:, None] * self.max_regions + self.goal_region,
                           torch.full_like(self.goal_region, len(self.worlds) * self.max_regions))
-        dist = self.goal_distance_table()[row[..., None], flat]  # (B, A, K*K)
+        table = self.goal_distance_table()
+        dist = torch.index_select(table.view(-1), 0, (row[..., None] * table.shape[1] + flat).view(-1)).view(flat.shape)
         here = dist[..., self.window_offsets.shape[0] // 2]
         # A flyer over a building has no distance of its own: measure from the window's best cell.
         ref = torch.where(torch.isfinite(here), here, dist.amin(-1))
