@@ -33,6 +33,8 @@ def run(args: argparse.Namespace) -> int:
         exp.train.collector.backend = args.backend
     if args.collectors is not None:
         exp.train.collector.num_collectors = args.collectors
+    if args.device is not None:
+        exp.train.device = args.device
     exp = from_dict(ExperimentConfig, to_dict(exp))  # the overrides are validated like the file
     options = RunOptions(resume=args.resume, overwrite=args.overwrite, verify=not args.no_verify, progress=not args.quiet)
     if args.seeds is not None:
@@ -57,6 +59,8 @@ def add_parser(sub) -> None:
     p.add_argument("--backend", choices=["direct", "process", "ray"], default=None,
                    help="where rollouts are collected (default: train.collector.backend)")
     p.add_argument("--collectors", type=positive_int, default=None, help="collector workers (default: train.collector.num_collectors)")
+    p.add_argument("--device", choices=["cpu", "cuda", "auto"], default=None,
+                   help="where the simulator, the team and the update run (default: train.device)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     add_common(p)
     p.set_defaults(func=run)

@@ -173,6 +173,10 @@ class SearchCore:
         self._alloc_state()
         self.torch_rng = torch.Generator(device=self.device)
         self.seed(config.seed)
+        #: Whether :meth:`set_goals` checks the region ids' range. On by default on the CPU; on
+        #: a GPU the check reads the ids back to the host (a sync every step), so it is off
+        #: there unless set (a debugging aid).
+        self.check_goals = self.device.type == "cpu"
 
     # ------------------------------------------------------------------ static tables
 
@@ -180,6 +184,7 @@ class SearchCore:
         dev = self.device
         per_agent = [self.group_cfg[g] for g in self.agent_group]
         self.speed = torch.tensor([g.speed for g in per_agent], device=dev)
+        self.max_speed = max(g.speed for g in per_agent)
         self.fly = torch.tensor([g.fly_over_obstacles for g in per_agent], device=dev)
         self.can_defuse = torch.tensor([g.can_defuse for g in per_agent], device=dev)
         self.is_drone = torch.tensor([g == "drones" for g in self.agent_group], device=dev)
@@ -319,11 +324,11 @@ class SearchCore:
         world, -1 for none. The window's goal channels and the regional ``mates_goals`` read it;
         the simulator itself only clears it on reset.
 
-        :raises ValueError: a wrong shape or a region id outside ``[-1, max_regions)``.
+        :raises ValueError: a wrong shape, or a region id outside ``[-1, max_regions)`` (where :attr:`check_goals`).
         """
         if tuple(goals.shape) != tuple(self.goal_region.shape):
             raise ValueError(f"set_goals: goals of shape {tuple(goals.shape)}, the core has {tuple(self.goal_region.shape)} (B, A)")
-        if bool(((goals < -1) | (goals >= self.max_regions)).any()):
+        if self.check_goals and bool(((goals < -1) | (goals >= self.max_regions)).any()):
             raise ValueError(f"set_goals: region ids must lie in [-1, {self.max_regions}), got {goals.min().item()}..{goals.max().item()}")
         self.goal_region.copy_(goals)
 
@@ -462,7 +467,7 @@ class SearchCore:
         move = torch.where(actions < self.n_moves, actions, torch.zeros_like(actions))
         delta = _rows(self.move_delta, move)
         moving = move != 0
-        for sub in range(int(self.speed.max())):
+        for sub in range(self.max_speed):
             legal = torch.take(table, self._move_table_rows() * self.n_moves + move)
             go = (self.speed > sub)[None, :] & legal & moving
             # In place: planner views share this memory.

@@ -181,17 +181,18 @@ class TeamController:
         self.pools = region_pools(core)
         self.generator = torch.Generator(device=core.device)
         self.generator.manual_seed(int(seed))
-        self.slices = {g: torch.as_tensor(policy.spec.agents(g), dtype=torch.long) for g in policy.spec.groups}
+        self.slices = {g: torch.as_tensor(policy.spec.agents(g), dtype=torch.long, device=core.device)
+                       for g in policy.spec.groups}
         self.shared_draws = policy.cfg.region_draws == "shared_by_humans"
 
     @torch.no_grad()
     def act(self, pooled: Optional[torch.Tensor] = None) -> Act:
         """One step's choices; ``pooled``: the core's :meth:`~SearchCore.pooled_maps` of this state,
         when the caller has them (a rollout computes them for the critics' state too)."""
-        core, B = self.core, self.core.B
+        core, B, dev = self.core, self.core.B, self.core.device
         due = self.options.due()
-        goal = torch.full((B, core.A), -1, dtype=torch.long)
-        goal_logp = torch.zeros(B, core.A)
+        goal = torch.full((B, core.A), -1, dtype=torch.long, device=dev)
+        goal_logp = torch.zeros(B, core.A, device=dev)
         images = None
         if bool(due.any()):
             due_b, due_a = torch.nonzero(due, as_tuple=True)
@@ -204,13 +205,13 @@ class TeamController:
                 b, a = due_b[rows], due_a[rows]
                 logits = self.policy.groups[g].region.logits(images[rows], rmask[b], self.pools, core.world_of_env[b])
                 shared = self.shared_draws and g == "humans"
-                uniform = torch.rand(B, generator=self.generator)[b] if shared else None  # one number per env
+                uniform = torch.rand(B, generator=self.generator, device=dev)[b] if shared else None  # one number per env
                 choice, lp = sample(logits, self.generator, self.region_temperature, uniform)
                 goal[b, a], goal_logp[b, a] = choice, lp
             self.options.start(due, goal)
         window, mask = core.observe_windows()
-        action = torch.zeros(B, core.A, dtype=torch.long)
-        action_logp = torch.zeros(B, core.A)
+        action = torch.zeros(B, core.A, dtype=torch.long, device=dev)
+        action_logp = torch.zeros(B, core.A, device=dev)
         for g, ids in self.slices.items():
             w, m = window[:, ids].flatten(0, 1), mask[:, ids].flatten(0, 1)
             a, lp = sample(self.policy.groups[g].cell(w, m), self.generator, self.temperature)

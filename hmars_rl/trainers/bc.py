@@ -27,7 +27,7 @@ def cell_logits(policy: TeamPolicy, group: str, window: torch.Tensor, mask: torc
 def region_logits(policy: TeamPolicy, group: str, images: torch.Tensor, world: torch.Tensor, n_regions: torch.Tensor,
                   pools: torch.Tensor) -> torch.Tensor:
     """Masked (N, R) region logits for samples of several maps (regions past ``n_regions`` masked)."""
-    valid = torch.arange(pools.shape[1])[None] < n_regions[:, None]
+    valid = torch.arange(pools.shape[1], device=n_regions.device)[None] < n_regions[:, None]
     return policy.groups[group].region.logits(images.float(), valid, pools, world)
 
 
@@ -75,7 +75,13 @@ def clone(policy: TeamPolicy, data: dict[str, np.ndarray], pools: torch.Tensor, 
     step0, epoch_fraction, augment = settings.step0, settings.epoch_fraction, settings.augment
     gen = torch.Generator().manual_seed(seed)
     opt = torch.optim.Adam(policy.parameters(), lr=settings.lr)
+    device = next(policy.parameters()).device
+    # The teacher's data stays on the CPU (it is drawn there); minibatches travel from pinned memory.
     tensors = {k: torch.from_numpy(v) for k, v in data.items()}
+    if device.type == "cuda":
+        tensors = {k: v.pin_memory() for k, v in tensors.items()}
+    pools = pools.to(device)
+    move = lambda *xs: [x.to(device, non_blocking=True) for x in xs]  # noqa: E731
     turned_pools = transform_pools(pools) if "region" in augment else None
     acc: dict[str, float] = {}
     for epoch in range(epochs):
@@ -93,6 +99,7 @@ def clone(policy: TeamPolicy, data: dict[str, np.ndarray], pools: torch.Tensor, 
                         window, mask, target = tensors["cell_window"][r], tensors["cell_mask"][r], tensors["cell_action"][r]
                         if "cell" in augment:
                             window, mask, target = augment_cells(window, mask, target, policy.spec.n_actions - 1, gen)
+                        window, mask, target = move(window, mask, target)
                         logits = cell_logits(policy, g, window, mask)
                         target = target.long()
                     else:
@@ -100,8 +107,9 @@ def clone(policy: TeamPolicy, data: dict[str, np.ndarray], pools: torch.Tensor, 
                         if "region" in augment:
                             images, world = augment_regions(images, world, pools.shape[0], gen)
                             pool = turned_pools
-                        logits = region_logits(policy, g, images, world, tensors["region_n_regions"][r].long(), pool)
-                        target = tensors["region_target"][r].long()
+                        images, world, n_regions, target = move(images, world, tensors["region_n_regions"][r].long(),
+                                                                tensors["region_target"][r].long())
+                        logits = region_logits(policy, g, images, world, n_regions, pool)
                     loss = F.cross_entropy(logits, target)
                     opt.zero_grad()
                     loss.backward()

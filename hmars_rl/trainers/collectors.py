@@ -165,7 +165,7 @@ class RolloutWorker:
         self.index, self.core, self.policy, self.steps = index, core, policy, job.steps
         seed = job.seed + WORKER_SEED_STRIDE * index
         self.ctl = TeamController(policy, core, seed=seed)
-        self.stats = {k: torch.zeros(core.B) for k in ("confirmed", "defused", "return")}
+        self.stats = {k: torch.zeros(core.B, device=core.device) for k in ("confirmed", "defused", "return")}
         self.digest = weights_digest(policy)
         core.reset(seed=seed)
 
@@ -176,7 +176,7 @@ class RolloutWorker:
 
     def collect(self) -> Rollout:
         ro = collect(self.ctl, self.steps, self.stats)
-        ro.worker = torch.full((self.core.B,), self.index, dtype=torch.long)
+        ro.worker = torch.full((self.core.B,), self.index, dtype=torch.long, device=self.core.device)
         ro.weights = [self.digest]
         return ro
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal
 
+import torch
+
 from hmars_rl.config import check, check_at_least, fld
 from hmars_rl.policies.config import PolicyConfig
 
@@ -125,6 +127,9 @@ class TrainConfig:
     train_maps: int = fld(32, "procedural training maps, seeds map.seed .. map.seed + n - 1")
     seed: int = fld(0, "seed of the trainer (networks, rollouts)")
     threads: int = fld(2, "torch CPU threads")
+    device: Literal["cpu", "cuda", "auto"] = fld(
+        "cpu", "where the simulator, the team, MAPPO's update and its rollouts run (auto: cuda when present); "
+               "the tabular teacher always runs on the CPU")
     checkpoint_every: int = fld(5, "MAPPO iterations between checkpoints (and one after imitation)")
     keep_checkpoints: int = fld(3, "checkpoints kept (oldest deleted)")
     policy: PolicyConfig = fld(PolicyConfig(), "network sizes and options")
@@ -136,9 +141,20 @@ class TrainConfig:
     def validate(self) -> None:
         check(self.train_maps >= 1, f"train_maps: must be >= 1, got {self.train_maps}")
         check(self.threads >= 1, f"threads: must be >= 1, got {self.threads}")
+        check(self.device != "cuda" or torch.cuda.is_available(),
+              "device: 'cuda' asked for, but torch sees no CUDA device (choose cpu or auto)")
+        check(self.torch_device().type == "cpu" or self.collector.backend == "direct",
+              f"device: {self.device} runs the rollouts in the learner's process; collector.backend "
+              f"{self.collector.backend!r} collects on CPU workers (choose backend direct)")
         check(self.checkpoint_every >= 1 and self.keep_checkpoints >= 1,
               f"checkpoint_every, keep_checkpoints: must be >= 1, got {self.checkpoint_every}, {self.keep_checkpoints}")
         check(self.ppo.envs % self.collector.num_collectors == 0,
               f"ppo.envs {self.ppo.envs} must be a multiple of collector.num_collectors {self.collector.num_collectors}")
         check(bool(self.name) and not {"/", "\\"} & set(self.name) and self.name not in (".", ".."),
               f"name: a run name is a plain folder name such as 'long_seed0' (no '/', not '.' or '..'), got {self.name!r}")
+
+    def torch_device(self) -> torch.device:
+        """The device :attr:`device` names (``auto``: the first CUDA device when there is one)."""
+        if self.device == "auto":
+            return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        return torch.device(self.device)

@@ -195,7 +195,7 @@ class MAPPO:
     def _cell_batch(self, ro: Rollout, g: str, states: Optional[torch.Tensor] = None) -> TensorDict:
         """:param states: ``pooled_state(ro.state)``, when the caller has it already."""
         states = pooled_state(ro.state) if states is None else states
-        ids = torch.as_tensor(self.policy.spec.agents(g))
+        ids = torch.as_tensor(self.policy.spec.agents(g), device=ro.reward.device)
         B, T = ro.reward.shape
         critic = self.policy.groups[g].cell_critic
         with torch.no_grad():
@@ -221,7 +221,7 @@ class MAPPO:
         """:param states: ``pooled_state(ro.state)``, when the caller has it already."""
         states = pooled_state(ro.state) if states is None else states
         spec = self.policy.spec
-        ids = torch.as_tensor(spec.agents(g))
+        ids = torch.as_tensor(spec.agents(g), device=ro.reward.device)
         B, T = ro.reward.shape
         critic = self.policy.groups[g].region_critic
         with torch.no_grad():
@@ -241,7 +241,8 @@ class MAPPO:
         rows = torch.nonzero(mine).reshape(-1)
         if rows.numel() > self.cfg.region_samples:
             # Every decision gets an advantage; the (costly) update reads a random subset.
-            rows = rows[torch.randperm(rows.numel(), generator=self.gen)[: self.cfg.region_samples]].sort().values
+            pick = torch.randperm(rows.numel(), generator=self.gen)[: self.cfg.region_samples]
+            rows = rows[pick.to(rows.device)].sort().values
         b, t, a = all_b[rows], all_t[rows], all_a[rows]
         local = torch.searchsorted(ids, a)
         return TensorDict({
@@ -316,7 +317,8 @@ class MAPPO:
             sums: dict[str, float] = {}
             count = kl_count = 0
             for _ in range(cfg.epochs):
-                for idx in torch.randperm(td.shape[0], generator=self.gen).split(size):
+                # Drawn on the CPU generator (the same numbers on every device), used where the batch lies.
+                for idx in torch.randperm(td.shape[0], generator=self.gen).to(self.core.device).split(size):
                     mb = td[idx]
                     out = loss_fn(mb)
                     logits_now = self.loss_logits[(g, level)].take()

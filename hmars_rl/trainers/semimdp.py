@@ -30,15 +30,16 @@ def option_segments(due: torch.Tensor, reward: torch.Tensor, done: torch.Tensor,
         discounted reward, its length, and whether it ended with its episode.
     """
     n, t_len = due.shape
-    ret = torch.zeros(n, t_len, dtype=reward.dtype)
-    tau = torch.zeros(n, t_len, dtype=torch.long)
-    ends = torch.zeros(n, t_len, dtype=torch.bool)
-    acc = torch.zeros(n, dtype=reward.dtype)
-    steps = torch.zeros(n, dtype=torch.long)
-    last_done = torch.zeros(n, dtype=torch.bool)
+    dev = due.device
+    ret = torch.zeros(n, t_len, dtype=reward.dtype, device=dev)
+    tau = torch.zeros(n, t_len, dtype=torch.long, device=dev)
+    ends = torch.zeros(n, t_len, dtype=torch.bool, device=dev)
+    acc = torch.zeros(n, dtype=reward.dtype, device=dev)
+    steps = torch.zeros(n, dtype=torch.long, device=dev)
+    last_done = torch.zeros(n, dtype=torch.bool, device=dev)
     for t in reversed(range(t_len)):
         # The option going on at t continues into t + 1 unless t + 1 starts a new one or t ends the episode.
-        cont = ~done[:, t] & (~due[:, t + 1] if t + 1 < t_len else torch.zeros(n, dtype=torch.bool))
+        cont = ~done[:, t] & (~due[:, t + 1] if t + 1 < t_len else torch.zeros(n, dtype=torch.bool, device=dev))
         acc = reward[:, t] + gamma * acc * cont
         steps = 1 + steps * cont
         last_done = torch.where(cont, last_done, done[:, t])
@@ -55,11 +56,11 @@ def pad_options(due: torch.Tensor, *values: torch.Tensor) -> tuple[torch.Tensor,
     k = due.long().cumsum(1) - 1
     k_max = int(due.sum(1).max()) if due.numel() else 0
     rows, cols = torch.nonzero(due, as_tuple=True)
-    valid = torch.zeros(n, k_max, dtype=torch.bool)
+    valid = torch.zeros(n, k_max, dtype=torch.bool, device=due.device)
     valid[rows, k[rows, cols]] = True
     out = []
     for v in values:
-        p = torch.zeros((n, k_max) + v.shape[2:], dtype=v.dtype)
+        p = torch.zeros((n, k_max) + v.shape[2:], dtype=v.dtype, device=v.device)
         p[rows, k[rows, cols]] = v[rows, cols]
         out.append(p)
     return valid, out
@@ -79,10 +80,10 @@ def option_advantages(due: torch.Tensor, reward: torch.Tensor, done: torch.Tenso
     valid, (r_k, tau_k, end_k, v_k) = pad_options(due, ret, tau, ends, value)
     n, k_max = valid.shape
     # The next option's value: the following real option, else the rollout's bootstrap.
-    nxt = torch.cat([v_k[:, 1:], torch.zeros(n, 1, dtype=v_k.dtype)], 1)
-    last = valid & ~torch.cat([valid[:, 1:], torch.zeros(n, 1, dtype=torch.bool)], 1)
+    nxt = torch.cat([v_k[:, 1:], v_k.new_zeros(n, 1)], 1)
+    last = valid & ~torch.cat([valid[:, 1:], valid.new_zeros(n, 1)], 1)
     nxt = torch.where(last, last_value[:, None].expand(n, k_max), nxt)
-    g = torch.where(valid, torch.as_tensor(gamma, dtype=v_k.dtype) ** tau_k.to(v_k.dtype), torch.zeros_like(v_k))
+    g = torch.where(valid, torch.as_tensor(gamma, dtype=v_k.dtype, device=v_k.device) ** tau_k.to(v_k.dtype), torch.zeros_like(v_k))
     done_k = end_k | last | ~valid  # the rollout's last option stops the recursion; padding too
     adv, target = vec_generalized_advantage_estimate(
         g[..., None], lmbda, v_k[..., None], nxt[..., None], r_k[..., None], done_k[..., None],

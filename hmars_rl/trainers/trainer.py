@@ -132,8 +132,10 @@ class Trainer:
     def _run(self) -> dict[str, Any]:
         cfg, opts = self.train, self.options
         self.run_folder.claim(resume=opts.resume, overwrite=opts.overwrite)
-        self.core = SearchCore(self.env, make_worlds(self.env, cfg.train_maps), cfg.ppo.envs)
-        self.policy = build_policy(TeamSpec.of(self.core), cfg.policy, cfg.seed)
+        device = cfg.torch_device()
+        self.core = SearchCore(self.env, make_worlds(self.env, cfg.train_maps), cfg.ppo.envs, device)
+        # Built on the CPU, then moved: the same initial weights on every device.
+        self.policy = build_policy(TeamSpec.of(self.core), cfg.policy, cfg.seed).to(device)
         saved = self._resume() if opts.resume else None
         self.run_folder.write_config(dump_yaml(self.exp))  # after the resume checks: a refused resume leaves it
         self._t_mark = time.perf_counter()
