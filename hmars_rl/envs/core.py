@@ -228,6 +228,7 @@ class SearchCore:
         self._region_images: Optional[torch.Tensor] = None
         self._block_slot_table: Optional[torch.Tensor] = None
         self._obstacles_pooled: Optional[torch.Tensor] = None
+        self._fixed_prior_table: Optional[torch.Tensor] = None
 
     def goal_distance_table(self) -> torch.Tensor:
         """(n_worlds * max_regions + 1, HW + 1) path distance of every cell to each finest region.
@@ -280,8 +281,6 @@ class SearchCore:
         self._info: Optional[torch.Tensor] = None
         self._touched: list[torch.Tensor] = []
         self._touched_n = 0
-        self._occupancy = torch.zeros(B, self.HW + 1, device=dev)  # kept all zero between windows
-        self._ones_ba = torch.ones(B, A, device=dev)
 
     # ------------------------------------------------------------------ save / restore
 
@@ -362,7 +361,10 @@ class SearchCore:
             self.free[idx] = self.world_free[self.world_of_env[idx]]
             self.region[idx] = self.world_region[self.world_of_env[idx]]
             self.region_slot[idx] = self._region_slots(self.region[idx])
-        prior = torch.stack([self._prior(int(w)) for w in self.world_of_env[idx].tolist()])
+        if self.config.targets.prior == "hotspot":  # new hotspots every episode, drawn on the CPU
+            prior = torch.stack([self._prior(int(w)) for w in self.world_of_env[idx].tolist()])
+        else:
+            prior = torch.index_select(self._fixed_priors(), 0, self.world_of_env[idx])
         self.belief[idx] = 0
         self.belief[idx, : self.HW] = prior
         self._touch_rows(idx)
@@ -380,6 +382,13 @@ class SearchCore:
         self.last_action[idx] = 0
         self.pos[idx] = self._start_positions(idx)
         self._mask = None  # positions changed: the cached action mask is stale
+
+    def _fixed_priors(self) -> torch.Tensor:
+        """(n_worlds, HW) each world's prior where it is the same every episode (uniform, image),
+        built once: a reset of many environments on a GPU then copies on the device."""
+        if self._fixed_prior_table is None:
+            self._fixed_prior_table = torch.stack([self._prior(w) for w in range(len(self.worlds))])
+        return self._fixed_prior_table
 
     def _prior(self, world: int) -> torch.Tensor:
         cfg, free = self.config.targets, self.worlds[world].grid.free
@@ -871,12 +880,8 @@ class SearchCore:
         cells = self.pos[:, :, None, :] + self.window_offsets  # (B, A, K*K, 2)
         flat = self.flat(cells)
         idx = flat.view(B, -1) + self.row_base
-        # Teammates: count the agents per cell in a scratch table, read, then clear it again.
-        at = self.pos_flat() + self.row_base
-        occupancy = self._occupancy.view(-1)
-        occupancy.index_add_(0, at.view(-1), self._ones_ba.view(-1))
-        teammates = self._read(self._occupancy, idx).view(flat.shape)
-        occupancy.index_fill_(0, at.view(-1), 0.0)
+        # Agents on each window cell, counted against the A positions (no per-cell table).
+        teammates = (flat[..., None] == self.pos_flat()[:, None, None, :]).sum(-1).float()
         own = (cells[..., 0] == self.pos[:, :, None, 0]) & (cells[..., 1] == self.pos[:, :, None, 1])
         region = self._read(self.region, idx).view(flat.shape)
         goal = (region == self.goal_region[:, :, None]) & (self.goal_region[:, :, None] >= 0)
