@@ -75,6 +75,16 @@ RECORDED = {
 }
 
 
+@pytest.fixture
+def one_thread():
+    """The digests were recorded with torch's two threads and are the same with one; one keeps the
+    many tiny ops from waiting on a second thread of a busy machine (seconds instead of a minute)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.mark.parametrize("name", sorted(RECORDED))
-def test_trajectories_and_observations_are_those_recorded(name):
+def test_trajectories_and_observations_are_those_recorded(name, one_thread):
     assert fingerprint(name) == RECORDED[name]

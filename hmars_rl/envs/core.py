@@ -226,9 +226,9 @@ class SearchCore:
         self.confirming = _Readings(self, confirm, with_sight=True) if confirm else None
         self._goal_dist: Optional[torch.Tensor] = None
         self._region_images: Optional[torch.Tensor] = None
-        self._block_slot_table: Optional[torch.Tensor] = None
-        self._obstacles_pooled: Optional[torch.Tensor] = None
-        self._fixed_prior_table: Optional[torch.Tensor] = None
+        self._block_slot_table: torch.Tensor | None = None
+        self._obstacles_pooled: torch.Tensor | None = None
+        self._fixed_prior_table: torch.Tensor | None = None
 
     def goal_distance_table(self) -> torch.Tensor:
         """(n_worlds * max_regions + 1, HW + 1) path distance of every cell to each finest region.
@@ -278,7 +278,7 @@ class SearchCore:
         self.dummy_slot = torch.tensor(self.HW, device=dev)
         # The drones' information per cell (region_information's input), refreshed lazily
         # where the belief changed since (``_touched``: flat indices), or wholly (``None``).
-        self._info: Optional[torch.Tensor] = None
+        self._info: torch.Tensor | None = None
         self._touched: list[torch.Tensor] = []
         self._touched_n = 0
 
@@ -592,7 +592,7 @@ class SearchCore:
         g = self.config.observation.global_size
         return F.adaptive_avg_pool2d(images, (g, g))
 
-    def _small_blocks(self) -> Optional[tuple[int, int]]:
+    def _small_blocks(self) -> tuple[int, int] | None:
         """:meth:`_pool_blocks` where :func:`block_mean` sums strided slices (at most
         ``_SLICED_BLOCK_CELLS`` cells a block): there a pooled 0/1 image is its block counts
         divided once, so counts computed another way give its numbers bit for bit."""
@@ -818,7 +818,7 @@ class SearchCore:
         g = self.config.observation.global_size
         return ((cells[..., 0] * g) // self.H) * g + (cells[..., 1] * g) // self.W
 
-    def _regional_maps(self, envs: Optional[torch.Tensor]) -> torch.Tensor:
+    def _regional_maps(self, envs: torch.Tensor | None) -> torch.Tensor:
         """(E, 2, G, G) of environments ``envs`` (all when None): each cell painted with its finest
         region's expected mines and the drones' information of the region, then pooled."""
         per_region = torch.stack([self.region_expected_targets(envs), self.region_information(envs)], 1)  # (E, 2, R)

@@ -20,6 +20,14 @@ def _batches(n: int, size: int, gen: torch.Generator, visit: Optional[int] = Non
         yield order[i : i + size]
 
 
+def _to(device: torch.device, *tensors: torch.Tensor) -> list[torch.Tensor]:
+    """``tensors`` on ``device``: to a GPU through pinned memory (torch caches the pinned blocks),
+    asynchronously; on the CPU as they are."""
+    if device.type != "cuda":
+        return list(tensors)
+    return [t.pin_memory().to(device, non_blocking=True) for t in tensors]
+
+
 def cell_logits(policy: TeamPolicy, group: str, window: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return policy.groups[group].cell(window.float(), mask)
 
@@ -76,12 +84,9 @@ def clone(policy: TeamPolicy, data: dict[str, np.ndarray], pools: torch.Tensor, 
     gen = torch.Generator().manual_seed(seed)
     opt = torch.optim.Adam(policy.parameters(), lr=settings.lr)
     device = next(policy.parameters()).device
-    # The teacher's data stays on the CPU (it is drawn there); minibatches travel from pinned memory.
+    # The teacher's data stays on the CPU (it is drawn there); each minibatch travels alone (_to).
     tensors = {k: torch.from_numpy(v) for k, v in data.items()}
-    if device.type == "cuda":
-        tensors = {k: v.pin_memory() for k, v in tensors.items()}
     pools = pools.to(device)
-    move = lambda *xs: [x.to(device, non_blocking=True) for x in xs]  # noqa: E731
     turned_pools = transform_pools(pools) if "region" in augment else None
     acc: dict[str, float] = {}
     for epoch in range(epochs):
@@ -99,7 +104,7 @@ def clone(policy: TeamPolicy, data: dict[str, np.ndarray], pools: torch.Tensor, 
                         window, mask, target = tensors["cell_window"][r], tensors["cell_mask"][r], tensors["cell_action"][r]
                         if "cell" in augment:
                             window, mask, target = augment_cells(window, mask, target, policy.spec.n_actions - 1, gen)
-                        window, mask, target = move(window, mask, target)
+                        window, mask, target = _to(device, window, mask, target)
                         logits = cell_logits(policy, g, window, mask)
                         target = target.long()
                     else:
@@ -107,7 +112,7 @@ def clone(policy: TeamPolicy, data: dict[str, np.ndarray], pools: torch.Tensor, 
                         if "region" in augment:
                             images, world = augment_regions(images, world, pools.shape[0], gen)
                             pool = turned_pools
-                        images, world, n_regions, target = move(images, world, tensors["region_n_regions"][r].long(),
+                        images, world, n_regions, target = _to(device, images, world, tensors["region_n_regions"][r].long(),
                                                                 tensors["region_target"][r].long())
                         logits = region_logits(policy, g, images, world, n_regions, pool)
                     loss = F.cross_entropy(logits, target)
