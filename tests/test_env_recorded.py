@@ -88,3 +88,15 @@ def one_thread():
 @pytest.mark.parametrize("name", sorted(RECORDED))
 def test_trajectories_and_observations_are_those_recorded(name, one_thread):
     assert fingerprint(name) == RECORDED[name]
+
+
+@pytest.mark.parametrize("kh, kw", [(2, 2), (2, 3), (3, 3), (4, 4), (8, 8), (2, 8), (5, 5)])
+def test_masks_pooled_as_counts_give_the_float_pools_bits(kh, kw):
+    """The searched and open-mine channels pool 0/1 masks as byte counts where that is exact; the
+    bits must be those of pooling the float image (block_mean or avg_pool2d, as before)."""
+    g = 4
+    cfg = EnvConfig()
+    cfg.observation.global_size = g
+    core = SearchCore(cfg, [make_world(g * kh, g * kw, seed=kh + kw)], 3)
+    mask = torch.rand(3, g * kh, g * kw, generator=torch.Generator().manual_seed(kh * kw)) < 0.4
+    assert torch.equal(core._pool_mask(mask), core._pool(mask.float()[:, None])[:, 0])

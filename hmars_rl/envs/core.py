@@ -599,13 +599,23 @@ class SearchCore:
         blocks = self._pool_blocks()
         return blocks if blocks and blocks[0] * blocks[1] <= _SLICED_BLOCK_CELLS else None
 
+    def _count_blocks(self) -> tuple[int, int] | None:
+        """:meth:`_pool_blocks` where a pooled 0/1 image is exactly its block counts divided once:
+        :func:`block_mean`'s blocks (``total / (kh * kw)``), or blocks of a power-of-two number of
+        cells (avg_pool2d's division by it is exact however it is done); at most 255 cells (a byte)."""
+        blocks = self._pool_blocks()
+        if blocks is None:
+            return None
+        n = blocks[0] * blocks[1]
+        return blocks if (n <= _SLICED_BLOCK_CELLS or n & (n - 1) == 0) and n <= 255 else None
+
     def _pool_mask(self, mask: torch.Tensor) -> torch.Tensor:
         """(B, H, W) bool -> (B, G, G): :meth:`_pool` of the mask as a float image."""
-        blocks = self._small_blocks()
+        blocks = self._count_blocks()
         if blocks is None:
             return self._pool(mask.float()[:, None])[:, 0]
         (kh, kw), g = blocks, self.config.observation.global_size
-        # Counts of at most 16 fit a byte; strided byte slices add several times faster than a sum.
+        # Strided byte slices add several times faster than a float pool or a reduction.
         cells = mask.view(torch.uint8).reshape(mask.shape[0], g, kh, g, kw)
         counts = cells[:, :, 0, :, 0].clone()
         for i in range(kh):
@@ -864,7 +874,7 @@ class SearchCore:
         """(B, G, G) the pooled 0/1 image of the confirmed, not yet defused mines."""
         B, g = self.B, self.config.observation.global_size
         open_mine = self.mine_confirmed & ~self.mine_defused
-        blocks = self._small_blocks()
+        blocks = self._count_blocks()
         if blocks is not None:
             pixel = self._pixel_of(torch.stack([self.mine_cell // self.W, self.mine_cell % self.W], -1))
             counts = torch.zeros(B, g * g, device=self.device).scatter_add_(1, pixel, open_mine.float())
