@@ -49,7 +49,9 @@ class Imitation:
         log("timers/teacher_s", time.perf_counter() - t0, 0)
         acc = bc.clone(policy, data, self.pools, self._settings(tc.bc_epochs, cfg.seed), log=log, on_epoch=on_epoch)
         for r in range(tc.dagger_rounds):
-            learner = {"spec": policy.spec, "cfg": cfg.policy, "state": policy.state_dict()}
+            # The teacher's workers run on the CPU: they get the weights there.
+            state = {k: v.cpu() for k, v in policy.state_dict().items()}
+            learner = {"spec": policy.spec, "cfg": cfg.policy, "state": state}
             new = teacher.collect(self.env_cfg, teacher.TeacherJob.of(cfg, cfg.seed + 1 + r, learner))
             data = {k: np.concatenate([data[k], new[k]]) for k in data}
             rounds_held = r + 2  # the teacher's own rollout and r + 1 DAgger rounds, each the same size

@@ -137,6 +137,8 @@ class MAPPO:
         for g in policy.spec.groups:
             for level in ("cell", "region"):
                 self.losses[(g, level)], self.loss_logits[(g, level)] = self.loss_for(g, level)
+                # The loss's own buffers and value normaliser join the team on its device.
+                self.losses[(g, level)].to(core.device)
         self.opt = torch.optim.Adam(self.parameters(), lr=cfg.lr)
         self.gen = torch.Generator().manual_seed(seed)
 
