@@ -109,13 +109,16 @@ class _Readings:
         self.llr_pos = torch.tensor([float(x) for x, _ in llr], dtype=torch.float32, device=dev).nan_to_num(0.0).clamp(-cap, cap)
         self.llr_neg = torch.tensor([float(y) for _, y in llr], dtype=torch.float32, device=dev).nan_to_num(0.0).clamp(-cap, cap)
 
-    def cells(self, core: "SearchCore", pos_flat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Flat cells (B, R) read this step (unseen ones point to the dummy slot) and the seen mask."""
+    def cells(self, core: "SearchCore", pos_flat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Flat cells (B, R) read this step (unseen ones point to the dummy slot), the seen mask
+        and the cells' indices into the flattened (B * (HW + 1)) per-cell tables."""
         base = core.world_base[:, None]
-        seen = torch.cat([_rows(self.tables[g], base + pos_flat[:, core.group_slices[g]]).reshape(core.B, -1)
-                          for g in self.groups], 1)
-        flat = torch.where(seen, torch.index_select(pos_flat, 1, self.agent) + self.offset, core.HW)
-        return flat, seen
+        parts = [_rows(self.tables[g], base + pos_flat[:, core.group_slices[g]]).reshape(core.B, -1)
+                 for g in self.groups]
+        seen = parts[0] if len(parts) == 1 else torch.cat(parts, 1)
+        flat = torch.index_select(pos_flat, 1, self.agent).add_(self.offset)
+        flat = torch.where(seen, flat, core.dummy_slot)
+        return flat, seen, flat + core.row_base
 
 
 class SearchCore:
@@ -170,6 +173,10 @@ class SearchCore:
         self._alloc_state()
         self.torch_rng = torch.Generator(device=self.device)
         self.seed(config.seed)
+        #: Whether :meth:`set_goals` checks the region ids' range. On by default on the CPU; on
+        #: a GPU the check reads the ids back to the host (a sync every step), so it is off
+        #: there unless set (a debugging aid).
+        self.check_goals = self.device.type == "cpu"
 
     # ------------------------------------------------------------------ static tables
 
@@ -177,12 +184,14 @@ class SearchCore:
         dev = self.device
         per_agent = [self.group_cfg[g] for g in self.agent_group]
         self.speed = torch.tensor([g.speed for g in per_agent], device=dev)
+        self.max_speed = max(g.speed for g in per_agent)
         self.fly = torch.tensor([g.fly_over_obstacles for g in per_agent], device=dev)
         self.can_defuse = torch.tensor([g.can_defuse for g in per_agent], device=dev)
         self.is_drone = torch.tensor([g == "drones" for g in self.agent_group], device=dev)
         # (A, A) float: 1 where agents i != j belong to the same group (see mates_goals).
         same = self.is_drone[:, None] == self.is_drone[None, :]
         self.mates = (same & ~torch.eye(len(self.agent_group), dtype=torch.bool, device=dev)).float()
+        self.mate_lists = [torch.nonzero(row).view(-1).tolist() for row in self.mates.cpu()]
         self.move_delta = torch.as_tensor(MOVES[: self.n_moves].copy(), device=dev)
         r = self.config.observation.window_radius
         dr, dc = torch.meshgrid(torch.arange(-r, r + 1, device=dev), torch.arange(-r, r + 1, device=dev), indexing="ij")
@@ -217,6 +226,9 @@ class SearchCore:
         self.confirming = _Readings(self, confirm, with_sight=True) if confirm else None
         self._goal_dist: Optional[torch.Tensor] = None
         self._region_images: Optional[torch.Tensor] = None
+        self._block_slot_table: torch.Tensor | None = None
+        self._obstacles_pooled: torch.Tensor | None = None
+        self._fixed_prior_table: torch.Tensor | None = None
 
     def goal_distance_table(self) -> torch.Tensor:
         """(n_worlds * max_regions + 1, HW + 1) path distance of every cell to each finest region.
@@ -260,6 +272,15 @@ class SearchCore:
         self._scratch = torch.zeros(B, self.HW + 1, device=dev)
         self._order = torch.zeros(B, 0, device=dev)
         self._mask: Optional[torch.Tensor] = None
+        # Flat views of the per-cell tables: the step reads and writes them through one index
+        # into the (B * (HW + 1)) memory (index_select is several times faster than gather).
+        self.row_base = torch.arange(B, device=dev)[:, None] * (self.HW + 1)
+        self.dummy_slot = torch.tensor(self.HW, device=dev)
+        # The drones' information per cell (region_information's input), refreshed lazily
+        # where the belief changed since (``_touched``: flat indices), or wholly (``None``).
+        self._info: torch.Tensor | None = None
+        self._touched: list[torch.Tensor] = []
+        self._touched_n = 0
 
     # ------------------------------------------------------------------ save / restore
 
@@ -282,6 +303,7 @@ class SearchCore:
         self.torch_rng.set_state(state["torch_rng"])
         self.np_rng.bit_generator.state = state["np_rng"]
         self._mask = None
+        self._info = None
 
     # ------------------------------------------------------------------ helpers
 
@@ -301,11 +323,11 @@ class SearchCore:
         world, -1 for none. The window's goal channels and the regional ``mates_goals`` read it;
         the simulator itself only clears it on reset.
 
-        :raises ValueError: a wrong shape or a region id outside ``[-1, max_regions)``.
+        :raises ValueError: a wrong shape, or a region id outside ``[-1, max_regions)`` (where :attr:`check_goals`).
         """
         if tuple(goals.shape) != tuple(self.goal_region.shape):
             raise ValueError(f"set_goals: goals of shape {tuple(goals.shape)}, the core has {tuple(self.goal_region.shape)} (B, A)")
-        if bool(((goals < -1) | (goals >= self.max_regions)).any()):
+        if self.check_goals and bool(((goals < -1) | (goals >= self.max_regions)).any()):
             raise ValueError(f"set_goals: region ids must lie in [-1, {self.max_regions}), got {goals.min().item()}..{goals.max().item()}")
         self.goal_region.copy_(goals)
 
@@ -342,9 +364,13 @@ class SearchCore:
             self.free[idx] = self.world_free[self.world_of_env[idx]]
             self.region[idx] = self.world_region[self.world_of_env[idx]]
             self.region_slot[idx] = self._region_slots(self.region[idx])
-        prior = torch.stack([self._prior(int(w)) for w in self.world_of_env[idx].tolist()])
+        if self.config.targets.prior == "hotspot":  # new hotspots every episode, drawn on the CPU
+            prior = torch.stack([self._prior(int(w)) for w in self.world_of_env[idx].tolist()])
+        else:
+            prior = torch.index_select(self._fixed_priors(), 0, self.world_of_env[idx])
         self.belief[idx] = 0
         self.belief[idx, : self.HW] = prior
+        self._touch_rows(idx)
         # Mines: n_targets distinct cells drawn with weights = prior (so the prior is the belief).
         self.mine_cell[idx] = torch.multinomial(prior, self.config.targets.n_targets, replacement=False, generator=self.torch_rng)
         self.target[idx] = False
@@ -359,6 +385,13 @@ class SearchCore:
         self.last_action[idx] = 0
         self.pos[idx] = self._start_positions(idx)
         self._mask = None  # positions changed: the cached action mask is stale
+
+    def _fixed_priors(self) -> torch.Tensor:
+        """(n_worlds, HW) each world's prior where it is the same every episode (uniform, image),
+        built once: a reset of many environments on a GPU then copies on the device."""
+        if self._fixed_prior_table is None:
+            self._fixed_prior_table = torch.stack([self._prior(w) for w in range(len(self.worlds))])
+        return self._fixed_prior_table
 
     def _prior(self, world: int) -> torch.Tensor:
         cfg, free = self.config.targets, self.worlds[world].grid.free
@@ -420,9 +453,9 @@ class SearchCore:
         """
         actions = torch.as_tensor(actions, device=self.device).long().reshape(self.B, self.A)
         in_range = (actions >= 0) & (actions < self.n_actions)
-        safe = torch.where(in_range, actions, torch.zeros_like(actions))
+        safe = actions * in_range
         ok = in_range & torch.gather(self.action_mask(), 2, safe[..., None])[..., 0]
-        actions = torch.where(ok, safe, torch.zeros_like(safe))
+        actions = safe * ok
         self.last_action.copy_(actions)
         self._move(actions)
         pos_flat = self.pos_flat()
@@ -451,9 +484,10 @@ class SearchCore:
         worlds ``world`` (N,) to: ``speed`` sub-steps each, stopping where a sub-step is illegal."""
         table = self.world_moves.view(-1)
         delta = _rows(self.move_delta, move)
-        for sub in range(int(self.speed.max())):
+        moving = move != 0
+        for sub in range(self.max_speed):
             legal = torch.take(table, self._move_table_rows(pos, world) * self.n_moves + move)
-            go = (self.speed > sub)[None, :] & legal & (move != 0)
+            go = (self.speed > sub)[None, :] & legal & moving
             pos = pos + delta * go[..., None]
         return pos
 
@@ -467,11 +501,33 @@ class SearchCore:
         world = self.world_of_env[env].expand(n)
         return self._advance(pos, world, move).permute(1, 0, 2)
 
-    def _first_copies(self, flat: torch.Tensor) -> torch.Tensor:
-        """(B, R) True on one copy of every distinct cell of ``flat`` (for per-cell sums)."""
-        order = self._arange_like(flat)
-        self._scratch.scatter_(1, flat, order)
-        return self.lookup(self._scratch, flat) == order
+    def _read(self, table: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        """``table[b, cell]`` of a (B, HW + 1) table at flat indices ``idx`` (:meth:`_Readings.cells`)."""
+        return torch.index_select(table.view(-1), 0, idx.view(-1)).view(idx.shape)
+
+    def _write(self, table: torch.Tensor, idx: torch.Tensor, values: torch.Tensor) -> None:
+        """``table[b, cell] = values`` at flat indices ``idx``; of repeated cells the last copy wins."""
+        table.view(-1).scatter_(0, idx.view(-1), values.reshape(-1))
+
+    def _touch(self, idx: torch.Tensor) -> None:
+        """Note that the belief changed at flat indices ``idx``: the per-cell caches refresh there."""
+        if self._info is None:
+            return
+        self._touched.append(idx.reshape(-1))
+        self._touched_n += idx.numel()
+        if self._touched_n > self._info.numel() // 4:  # cheaper to recompute all at once
+            self._info = None
+
+    def _touch_rows(self, envs: torch.Tensor) -> None:
+        if self._info is not None:
+            cells = torch.arange(self.HW + 1, device=self.device)
+            self._touch(self.row_base[envs] + cells)
+
+    def _first_copies(self, idx: torch.Tensor) -> torch.Tensor:
+        """(B, R) True on one copy of every distinct cell of ``idx`` (for per-cell sums)."""
+        order = self._arange_like(idx)
+        self._write(self._scratch, idx, order)
+        return self._read(self._scratch, idx) == order
 
     def _arange_like(self, flat: torch.Tensor) -> torch.Tensor:
         n = flat.shape[1]
@@ -479,7 +535,7 @@ class SearchCore:
             self._order = torch.arange(n, device=self.device, dtype=torch.float32).expand(self.B, n).contiguous()
         return self._order[:, :n]
 
-    def _sense(self, flat: torch.Tensor, seen: torch.Tensor) -> torch.Tensor:
+    def _sense(self, flat: torch.Tensor, seen: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
         """Noisy readings of every agent's footprint, fused by adding log-likelihood ratios;
         returns the (B,) entropy removed.
 
@@ -488,31 +544,36 @@ class SearchCore:
         whose values are never read back.
         """
         rd = self.sensing
-        p = self.lookup(self.belief, flat)
-        mine = self.lookup(self.target, flat)
+        p = self._read(self.belief, idx)
+        mine = self._read(self.target, idx)
         u = torch.rand(flat.shape, generator=self.torch_rng, device=self.device)
         llr = torch.where(u < torch.where(mine, rd.pd, rd.pfa), rd.llr_pos, rd.llr_neg)
-        # include_self=False: each touched cell receives exactly this step's summed evidence.
-        self._evidence.scatter_reduce_(1, flat, llr, "sum", include_self=False)
-        p_new = bel.update_odds(p, self.lookup(self._evidence, flat))
-        self.belief.scatter_(1, flat, p_new)
-        self.searched.scatter_(1, flat, seen)
+        # Each touched cell receives exactly this step's summed evidence, in reading order.
+        evidence = self._evidence.view(-1)
+        evidence.scatter_(0, idx.view(-1), 0.0)
+        evidence.scatter_add_(0, idx.view(-1), llr.view(-1))
+        p_new = bel.update_odds(p, self._read(self._evidence, idx))
+        self._write(self.belief, idx, p_new)
+        self._write(self.searched, idx, seen)
         self.searched[:, self.HW] = False
-        once = self._first_copies(flat) & seen
+        self._touch(idx)
+        once = self._first_copies(idx) & seen
         return ((bel.binary_entropy(p) - bel.binary_entropy(p_new)) * once).sum(1)
 
-    def _confirm(self, flat: torch.Tensor, seen: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _confirm(self, flat: torch.Tensor, seen: torch.Tensor, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Certain sight within the confirm radius: p -> 1 on mines, 0 elsewhere.
 
         Returns the (B,) entropy removed (a certain cell has none left) and the (B,) count of
         newly confirmed mines.
         """
-        p = self.lookup(self.belief, flat)
-        truth = self.lookup(self.target, flat)
-        self.belief.scatter_(1, flat, truth.float())
+        p = self._read(self.belief, idx)
+        truth = self._read(self.target, idx)
+        self._write(self.belief, idx, truth.float())
         self.belief[:, self.HW] = 0
-        drop = (bel.binary_entropy(p) * (self._first_copies(flat) & seen)).sum(1)
-        hit = ((self.mine_cell[:, :, None] == flat[:, None, :]) & seen[:, None, :]).any(-1)
+        self._touch(idx)
+        drop = (bel.binary_entropy(p) * (self._first_copies(idx) & seen)).sum(1)
+        # Unseen readings point to the dummy slot, which holds no mine.
+        hit = (self.mine_cell[:, :, None] == flat[:, None, :]).any(-1)
         new = hit & ~self.mine_confirmed & ~self.mine_defused
         self.mine_confirmed |= new
         return drop, new.sum(1)
@@ -528,6 +589,7 @@ class SearchCore:
         self.belief.scatter_(1, cells, torch.zeros_like(cells, dtype=self.belief.dtype))
         self.target.scatter_(1, cells, torch.zeros_like(cells, dtype=torch.bool))
         self.target[:, self.HW] = False
+        self._touch(cells + self.row_base)
         return done.sum(1)
 
     # ------------------------------------------------------------------ observations
@@ -548,6 +610,38 @@ class SearchCore:
             return block_mean(images, *blocks)
         g = self.config.observation.global_size
         return F.adaptive_avg_pool2d(images, (g, g))
+
+    def _small_blocks(self) -> tuple[int, int] | None:
+        """:meth:`_pool_blocks` where :func:`block_mean` sums strided slices (at most
+        ``_SLICED_BLOCK_CELLS`` cells a block): there a pooled 0/1 image is its block counts
+        divided once, so counts computed another way give its numbers bit for bit."""
+        blocks = self._pool_blocks()
+        return blocks if blocks and blocks[0] * blocks[1] <= _SLICED_BLOCK_CELLS else None
+
+    def _count_blocks(self) -> tuple[int, int] | None:
+        """:meth:`_pool_blocks` where a pooled 0/1 image is exactly its block counts divided once:
+        :func:`block_mean`'s blocks (``total / (kh * kw)``), or blocks of a power-of-two number of
+        cells (avg_pool2d's division by it is exact however it is done); at most 255 cells (a byte)."""
+        blocks = self._pool_blocks()
+        if blocks is None:
+            return None
+        n = blocks[0] * blocks[1]
+        return blocks if (n <= _SLICED_BLOCK_CELLS or n & (n - 1) == 0) and n <= 255 else None
+
+    def _pool_mask(self, mask: torch.Tensor) -> torch.Tensor:
+        """(B, H, W) bool -> (B, G, G): :meth:`_pool` of the mask as a float image."""
+        blocks = self._count_blocks()
+        if blocks is None:
+            return self._pool(mask.float()[:, None])[:, 0]
+        (kh, kw), g = blocks, self.config.observation.global_size
+        # Strided byte slices add several times faster than a float pool or a reduction.
+        cells = mask.view(torch.uint8).reshape(mask.shape[0], g, kh, g, kw)
+        counts = cells[:, :, 0, :, 0].clone()
+        for i in range(kh):
+            for j in range(kw):
+                if i or j:
+                    counts += cells[:, :, i, :, j]
+        return counts.float() / (kh * kw)
 
     def _agent_maps(self, which: torch.Tensor) -> torch.Tensor:
         """(B, G, G) count of the agents selected by ``which`` (A,) on the pooled grid."""
@@ -578,13 +672,26 @@ class SearchCore:
         """(B, max_regions) the drones' region objective: the expected entropy reduction of one drone
         reading, summed over each region's cells, in bits (H-MARS's phase 2 for drones, ``M_R``);
         the rows of environments ``envs`` only, when given."""
+        return self._region_sums(self._env_rows(self._cell_information(), envs), envs)
+
+    def _information_bits(self, belief: torch.Tensor) -> torch.Tensor:
         d = self.config.drones
-        belief = self._env_rows(self.belief, envs)
         # Bits, not the nats of rules.cell_information: this is an input channel of the trained
         # region policy (the shipped checkpoint learned on bits), so its scale stays. Converted
         # per cell, before the region sums, so that the numbers stay those it was trained on.
-        bits = rules.cell_information(belief, d.pd, d.pfa) / math.log(2.0)
-        return self._region_sums(bits, envs)
+        return rules.cell_information(belief, d.pd, d.pfa) / math.log(2.0)
+
+    def _cell_information(self) -> torch.Tensor:
+        """(B, HW + 1) :meth:`_information_bits` of the belief, recomputed only where the belief
+        changed since the last call (about 126 cells per env and step instead of all: the
+        formula is elementwise, so a cell's number does not depend on which others are computed)."""
+        if self._info is None:
+            self._info = self._information_bits(self.belief)
+        elif self._touched:
+            idx = torch.cat(self._touched) if len(self._touched) > 1 else self._touched[0]
+            self._info.view(-1).scatter_(0, idx, self._information_bits(torch.index_select(self.belief.view(-1), 0, idx)))
+        self._touched, self._touched_n = [], 0
+        return self._info
 
     def mates_goals(self) -> torch.Tensor:
         """(B, A, G, G) per agent, the pooled number of *other* agents of its group whose goal region
@@ -595,14 +702,22 @@ class SearchCore:
         """
         B, A = self.B, self.A
         goal = self.goal_region
-        if self._pool_blocks():
-            slot = torch.where(goal >= 0, goal, torch.full_like(goal, self.max_regions))
-            pooled = self.region_images()[self.world_of_env[:, None], slot]  # (B, A, G, G)
-        else:
+        if not self._pool_blocks():
             region = self.region[:, : self.HW]
             heading = ((region[:, None, :] == goal[:, :, None]) & (goal[:, :, None] >= 0)).float()  # (B, A, HW)
             pooled = self._pool(heading.view(B, A, self.H, self.W))
-        return torch.einsum("ij,bjgh->bigh", self.mates, pooled)
+            return torch.einsum("ij,bjgh->bigh", self.mates, pooled)
+        images = self.region_images()
+        slot = torch.where(goal >= 0, goal, torch.full_like(goal, self.max_regions))
+        rows = self.world_of_env[:, None] * images.shape[1] + slot
+        pooled = torch.index_select(images.view(-1, images.shape[2] * images.shape[3]), 0, rows.view(-1))
+        pooled = pooled.view(B, A, *images.shape[2:])
+        # The mates' images added in agent order (for up to two mates any order gives the same numbers).
+        out = torch.zeros_like(pooled)
+        for i, mates in enumerate(self.mate_lists):
+            for j in mates:
+                out[:, i] += pooled[:, j]
+        return out
 
     def region_images(self) -> torch.Tensor:
         """(n_worlds, max_regions + 1, G, G): each finest region's cells pooled as :meth:`_pool`
@@ -625,6 +740,15 @@ class SearchCore:
             self._region_images = counts / (kh * kw)
         return self._region_images
 
+    def _block_slots(self) -> torch.Tensor:
+        """(n_worlds, kh * kw, G * G) region slot (:meth:`_region_slots`) of the cell (i, j) of each
+        pooled pixel's block, the cells in the order :func:`block_mean` adds them."""
+        if self._block_slot_table is None:
+            (kh, kw), g = self._small_blocks(), self.config.observation.global_size
+            slots = self._region_slots(self.world_region[:, : self.HW]).view(-1, g, kh, g, kw)
+            self._block_slot_table = slots.permute(0, 2, 4, 1, 3).reshape(len(self.worlds), kh * kw, g * g).contiguous()
+        return self._block_slot_table
+
     def observe(self) -> dict[str, torch.Tensor]:
         """The PMF-image observations of every agent and the critics' global state.
 
@@ -646,21 +770,40 @@ class SearchCore:
 
     def pooled_maps(self) -> torch.Tensor:
         """(B, 3, G, G) pooled belief, obstacles and searched: shared by images and state."""
-        obstacles = (~self.free[:, : self.HW]).float().view(self.B, 1, self.H, self.W)
-        return self._pool(torch.cat([self.grid_view(self.belief)[:, None], obstacles,
-                                     self.grid_view(self.searched).float()[:, None]], 1))
+        g = self.config.observation.global_size
+        out = torch.empty(self.B, 3, g, g, device=self.device)
+        out[:, 0] = self._pool(self.grid_view(self.belief)[:, None])[:, 0]
+        out[:, 1] = torch.index_select(self._obstacle_images(), 0, self.world_of_env)
+        out[:, 2] = self._pool_mask(self.grid_view(self.searched))
+        return out
+
+    def _obstacle_images(self) -> torch.Tensor:
+        """(n_worlds, G, G) each world's pooled obstacles (the map is static: pooled once)."""
+        if self._obstacles_pooled is None:
+            obstacles = (~self.world_free[:, : self.HW]).float().view(-1, 1, self.H, self.W)
+            self._obstacles_pooled = self._pool(obstacles)[:, 0].contiguous()
+        return self._obstacles_pooled
 
     def _team_maps(self) -> tuple[torch.Tensor, torch.Tensor]:
         return self._agent_maps(self.is_drone), self._agent_maps(~self.is_drone)
 
     def observe_images(self, pooled: Optional[torch.Tensor] = None) -> tuple[torch.Tensor, torch.Tensor]:
         """``global`` (B, A, 5, G, G) and ``regional`` (B, A, 4, G, G): the region policy's input
-        (views into one tensor of :meth:`region_inputs` for every agent)."""
-        g = self.config.observation.global_size
-        b = torch.arange(self.B, device=self.device).repeat_interleave(self.A)  # every (env, agent), row-major
-        a = torch.arange(self.A, device=self.device).repeat(self.B)
-        images = self.region_inputs(b, a, pooled).view(self.B, self.A, -1, g, g)
-        return images[:, :, : self.GLOBAL_CHANNELS], images[:, :, self.GLOBAL_CHANNELS :]
+        (views into one tensor; every agent's rows of :meth:`region_inputs`)."""
+        B, A, g, nglob = self.B, self.A, self.config.observation.global_size, self.GLOBAL_CHANNELS
+        pooled = self.pooled_maps() if pooled is None else pooled
+        drones, humans = self._team_maps()
+        # The per-environment channels are broadcast over the agents: written once each.
+        out = torch.empty(B, A, nglob + self.REGIONAL_CHANNELS, g, g, device=self.device)
+        out[:, :, :2] = pooled[:, None, :2]
+        out[:, :, 2] = drones[:, None]
+        out[:, :, 3] = humans[:, None]
+        selves = self._all_agent_pixels()
+        out[:, :, nglob - 1] = selves
+        out[:, :, nglob : nglob + 2] = self._regional_maps(None)[:, None]
+        out[:, :, nglob + 2] = self.mates_goals()
+        out[:, :, nglob + 3] = selves
+        return out[:, :, :nglob], out[:, :, nglob:]
 
     def region_inputs(self, b: torch.Tensor, a: torch.Tensor, pooled: Optional[torch.Tensor] = None) -> torch.Tensor:
         """(D, 9, G, G) ``global`` then ``regional`` channels (:attr:`IMAGE_LAYOUT`) of agent ``a[i]``
@@ -692,19 +835,41 @@ class SearchCore:
         out.scatter_(1, self._pixel_of(self.pos[b, a])[:, None], 1.0)
         return out.view(-1, g, g)
 
+    def _all_agent_pixels(self) -> torch.Tensor:
+        """(B, A, G, G) :meth:`_agent_pixels` of every agent."""
+        g = self.config.observation.global_size
+        out = torch.zeros(self.B * self.A, g * g, device=self.device)
+        out.scatter_(1, self._pixel_of(self.pos).view(-1, 1), 1.0)
+        return out.view(self.B, self.A, g, g)
+
     def _pixel_of(self, cells: torch.Tensor) -> torch.Tensor:
         """Flat pooled pixel (row-major in G x G) of (..., 2) cells, as :meth:`_pool` pools them."""
         g = self.config.observation.global_size
         return ((cells[..., 0] * g) // self.H) * g + (cells[..., 1] * g) // self.W
 
-    def _regional_maps(self, envs: torch.Tensor) -> torch.Tensor:
-        """(E, 2, G, G) of environments ``envs``: each cell painted with its finest region's
-        expected mines and the drones' information of the region, then pooled."""
+    def _regional_maps(self, envs: torch.Tensor | None) -> torch.Tensor:
+        """(E, 2, G, G) of environments ``envs`` (all when None): each cell painted with its finest
+        region's expected mines and the drones' information of the region, then pooled."""
         per_region = torch.stack([self.region_expected_targets(envs), self.region_information(envs)], 1)  # (E, 2, R)
-        pad = torch.zeros(len(envs), 2, 1, device=self.device)
-        slots = self.region_slot[envs][:, None].expand(-1, 2, -1)
-        painted = torch.gather(torch.cat([per_region, pad], 2), 2, slots)  # (E, 2, HW + 1)
-        return self._pool(painted[:, :, : self.HW].reshape(len(envs), 2, self.H, self.W))
+        n = per_region.shape[0]
+        padded = torch.cat([per_region, torch.zeros(n, 2, 1, device=self.device)], 2)
+        blocks = self._small_blocks()
+        if blocks is None:
+            slots = self._env_rows(self.region_slot, envs)[:, None].expand(-1, 2, -1)
+            painted = torch.gather(padded, 2, slots)  # (E, 2, HW + 1)
+            return self._pool(painted[:, :, : self.HW].reshape(n, 2, self.H, self.W))
+        # Pool without painting: add each block's cells' region values in block_mean's order.
+        (kh, kw), g = blocks, self.config.observation.global_size
+        worlds = self._env_rows(self.world_of_env, envs)
+        slots = self._block_slots()
+        if len(self.worlds) == 1:
+            slots = slots.expand(n, -1, -1)
+        else:
+            slots = torch.index_select(slots, 0, worlds)
+        total = torch.gather(padded, 2, slots[:, None, 0].expand(-1, 2, -1))
+        for k in range(1, kh * kw):
+            total = total + torch.gather(padded, 2, slots[:, None, k].expand(-1, 2, -1))
+        return (total / (kh * kw)).view(n, 2, g, g)
 
     def observe_windows(self) -> tuple[torch.Tensor, torch.Tensor]:
         """``window`` (B, A, 7, K, K) and ``action_mask`` (B, A, n_actions): the cell policy's input."""
@@ -715,33 +880,49 @@ class SearchCore:
         B, g = self.B, self.config.observation.global_size
         pooled = self.pooled_maps() if pooled is None else pooled
         drones, humans = self._team_maps()
-        open_mines = torch.zeros(B, self.HW + 1, device=self.device)
-        open_cells = torch.where(self.mine_confirmed & ~self.mine_defused, self.mine_cell, torch.full_like(self.mine_cell, self.HW))
-        open_mines.scatter_(1, open_cells, torch.ones_like(open_cells, dtype=torch.float32))
-        time_left = (1 - self.t.float() / self.config.max_steps).view(B, 1, 1, 1).expand(B, 1, g, g)
-        return torch.cat([pooled[:, :2], drones[:, None], humans[:, None],
-                          self._pool(self.grid_view(open_mines)[:, None]), pooled[:, 2:3], time_left], 1)
+        out = torch.empty(B, self.STATE_CHANNELS, g, g, device=self.device)
+        out[:, :2] = pooled[:, :2]
+        out[:, 2] = drones
+        out[:, 3] = humans
+        out[:, 4] = self._open_mines_image()
+        out[:, 5] = pooled[:, 2]
+        out[:, 6] = (1 - self.t.float() / self.config.max_steps).view(B, 1, 1)
+        return out
+
+    def _open_mines_image(self) -> torch.Tensor:
+        """(B, G, G) the pooled 0/1 image of the confirmed, not yet defused mines."""
+        B, g = self.B, self.config.observation.global_size
+        open_mine = self.mine_confirmed & ~self.mine_defused
+        blocks = self._count_blocks()
+        if blocks is not None:
+            pixel = self._pixel_of(torch.stack([self.mine_cell // self.W, self.mine_cell % self.W], -1))
+            counts = torch.zeros(B, g * g, device=self.device).scatter_add_(1, pixel, open_mine.float())
+            return (counts / (blocks[0] * blocks[1])).view(B, g, g)
+        image = torch.zeros(B, self.HW + 1, device=self.device)
+        open_cells = torch.where(open_mine, self.mine_cell, torch.full_like(self.mine_cell, self.HW))
+        image.scatter_(1, open_cells, torch.ones_like(open_cells, dtype=torch.float32))
+        return self._pool(self.grid_view(image)[:, None])[:, 0]
 
     def _windows(self) -> torch.Tensor:
         B, A = self.B, self.A
         k = 2 * self.config.observation.window_radius + 1
         cells = self.pos[:, :, None, :] + self.window_offsets  # (B, A, K*K, 2)
         flat = self.flat(cells)
-        occupancy = torch.zeros(B, self.HW + 1, device=self.device)
-        occupancy.scatter_add_(1, self.flat(self.pos), torch.ones(B, A, device=self.device))
+        idx = flat.view(B, -1) + self.row_base
+        # Agents on each window cell, counted against the A positions (no per-cell table).
+        teammates = (flat[..., None] == self.pos_flat()[:, None, None, :]).sum(-1).float()
         own = (cells[..., 0] == self.pos[:, :, None, 0]) & (cells[..., 1] == self.pos[:, :, None, 1])
-        region = self.lookup(self.region, flat)
+        region = self._read(self.region, idx).view(flat.shape)
         goal = (region == self.goal_region[:, :, None]) & (self.goal_region[:, :, None] >= 0)
-        chans = [
-            self.lookup(self.belief, flat),
-            (~self.lookup(self.free, flat)).float(),
-            self.lookup(self.searched, flat).float(),
-            self.lookup(occupancy, flat) - own.float(),
-            goal.float(),
-            self._goal_progress(flat),
-            self._mate_progress(cells),
-        ]
-        return torch.stack(chans, 2).view(B, A, len(chans), k, k)
+        out = torch.empty(B, A, len(self.WINDOW_LAYOUT), flat.shape[-1], device=self.device)
+        out[:, :, 0] = self._read(self.belief, idx).view(flat.shape)
+        out[:, :, 1] = ~self._read(self.free, idx).view(flat.shape)
+        out[:, :, 2] = self._read(self.searched, idx).view(flat.shape)
+        out[:, :, 3] = teammates - own.float()
+        out[:, :, 4] = goal
+        out[:, :, 5] = self._goal_progress(flat)
+        out[:, :, 6] = self._mate_progress(cells)
+        return out.view(B, A, len(self.WINDOW_LAYOUT), k, k)
 
     def _goal_progress(self, flat: torch.Tensor) -> torch.Tensor:
         """(B, A, K*K) how much nearer the goal region each window cell is than the agent, in
@@ -754,7 +935,8 @@ class SearchCore:
         has_goal = self.goal_region >= 0
         row = torch.where(has_goal, self.world_of_env[:, None] * self.max_regions + self.goal_region,
                           torch.full_like(self.goal_region, len(self.worlds) * self.max_regions))
-        dist = self.goal_distance_table()[row[..., None], flat]  # (B, A, K*K)
+        table = self.goal_distance_table()
+        dist = torch.index_select(table.view(-1), 0, (row[..., None] * table.shape[1] + flat).view(-1)).view(flat.shape)
         here = dist[..., self.window_offsets.shape[0] // 2]
         # A flyer over a building has no distance of its own: measure from the window's best cell.
         ref = torch.where(torch.isfinite(here), here, dist.amin(-1))

@@ -20,6 +20,14 @@ def _batches(n: int, size: int, gen: torch.Generator, visit: Optional[int] = Non
         yield order[i : i + size]
 
 
+def _to(device: torch.device, *tensors: torch.Tensor) -> list[torch.Tensor]:
+    """``tensors`` on ``device``: to a GPU through pinned memory (torch caches the pinned blocks),
+    asynchronously; on the CPU as they are."""
+    if device.type != "cuda":
+        return list(tensors)
+    return [t.pin_memory().to(device, non_blocking=True) for t in tensors]
+
+
 def cell_logits(policy: TeamPolicy, group: str, window: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return policy.groups[group].cell(window.float(), mask)
 
@@ -27,7 +35,7 @@ def cell_logits(policy: TeamPolicy, group: str, window: torch.Tensor, mask: torc
 def region_logits(policy: TeamPolicy, group: str, images: torch.Tensor, world: torch.Tensor, n_regions: torch.Tensor,
                   pools: torch.Tensor) -> torch.Tensor:
     """Masked (N, R) region logits for samples of several maps (regions past ``n_regions`` masked)."""
-    valid = torch.arange(pools.shape[1])[None] < n_regions[:, None]
+    valid = torch.arange(pools.shape[1], device=n_regions.device)[None] < n_regions[:, None]
     return policy.groups[group].region.logits(images.float(), valid, pools, world)
 
 
@@ -75,7 +83,10 @@ def clone(policy: TeamPolicy, data: dict[str, np.ndarray], pools: torch.Tensor, 
     step0, epoch_fraction, augment = settings.step0, settings.epoch_fraction, settings.augment
     gen = torch.Generator().manual_seed(seed)
     opt = torch.optim.Adam(policy.parameters(), lr=settings.lr)
+    device = next(policy.parameters()).device
+    # The teacher's data stays on the CPU (it is drawn there); each minibatch travels alone (_to).
     tensors = {k: torch.from_numpy(v) for k, v in data.items()}
+    pools = pools.to(device)
     turned_pools = transform_pools(pools) if "region" in augment else None
     acc: dict[str, float] = {}
     for epoch in range(epochs):
@@ -93,6 +104,7 @@ def clone(policy: TeamPolicy, data: dict[str, np.ndarray], pools: torch.Tensor, 
                         window, mask, target = tensors["cell_window"][r], tensors["cell_mask"][r], tensors["cell_action"][r]
                         if "cell" in augment:
                             window, mask, target = augment_cells(window, mask, target, policy.spec.n_actions - 1, gen)
+                        window, mask, target = _to(device, window, mask, target)
                         logits = cell_logits(policy, g, window, mask)
                         target = target.long()
                     else:
@@ -100,8 +112,9 @@ def clone(policy: TeamPolicy, data: dict[str, np.ndarray], pools: torch.Tensor, 
                         if "region" in augment:
                             images, world = augment_regions(images, world, pools.shape[0], gen)
                             pool = turned_pools
-                        logits = region_logits(policy, g, images, world, tensors["region_n_regions"][r].long(), pool)
-                        target = tensors["region_target"][r].long()
+                        images, world, n_regions, target = _to(device, images, world, tensors["region_n_regions"][r].long(),
+                                                                tensors["region_target"][r].long())
+                        logits = region_logits(policy, g, images, world, n_regions, pool)
                     loss = F.cross_entropy(logits, target)
                     opt.zero_grad()
                     loss.backward()

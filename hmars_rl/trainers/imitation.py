@@ -70,7 +70,9 @@ class Imitation:
         cfg = self.cfg
         if stage == 0:
             return teacher.collect(self.env_cfg, teacher.TeacherJob.of(cfg, cfg.seed))
-        learner = {"spec": policy.spec, "cfg": cfg.policy, "state": policy.state_dict()}
+        # The teacher's workers run on the CPU: they get the weights there.
+        state = {k: v.cpu() for k, v in policy.state_dict().items()}
+        learner = {"spec": policy.spec, "cfg": cfg.policy, "state": state}
         return teacher.collect(self.env_cfg, teacher.TeacherJob.of(cfg, cfg.seed + stage, learner))
 
     def run(self, policy: TeamPolicy, log: Callable[[str, float, int], None],
