@@ -37,7 +37,11 @@ from hmars_rl.policies.config import PolicyConfig
 from hmars_rl.policies.team import TeamPolicy, TeamSpec
 
 #: 2: the region policies read 9 image channels (the regional observation gained region entropy).
-FORMAT = 2
+#: 3: the policy config records ``region_arch`` (``cnn`` or ``graph``, the graph team's networks).
+FORMAT = 3
+#: Earlier formats that :func:`load_checkpoint` still reads, with what their files hold: a
+#: format-2 team is a cnn team (its config has no ``region_arch``; :func:`policy_config_of`).
+MIGRATED_FORMATS = {"2": "cnn region policies only"}
 
 
 def versions() -> dict[str, str]:
@@ -139,8 +143,11 @@ def load_checkpoint(path: str | Path, *, expect_format: int = FORMAT, verify: bo
     except Exception as exc:  # torch raises several types for a damaged zip
         raise CheckpointError(f"{path}: cannot be read ({type(exc).__name__}): truncated or not a checkpoint") from None
     got = str(payload.get("versions", {}).get("format"))
-    if got != str(expect_format):
-        raise CheckpointError(f"{path}: checkpoint format {got}, this hmars_rl reads format {expect_format}")
+    migrated = int(expect_format) == FORMAT and got in MIGRATED_FORMATS
+    if got != str(expect_format) and not migrated:
+        also = "".join(f" (and migrates format {k}: {v})" for k, v in MIGRATED_FORMATS.items()
+                       if int(expect_format) == FORMAT)
+        raise CheckpointError(f"{path}: checkpoint format {got}, this hmars_rl reads format {expect_format}{also}")
     _check_finite(path, payload)
     return payload
 
@@ -191,8 +198,10 @@ def check_layouts(spec: dict, path: str | Path) -> None:
 def policy_config_of(payload: dict) -> PolicyConfig:
     """The network sizes (and the controller's region draws) a checkpoint was trained with.
     Checkpoints written before ``cell_channels`` existed had the cell convolutions' old fixed
-    width, 8; those written before ``region_draws`` drew every agent's region independently."""
+    width, 8; those written before ``region_draws`` drew every agent's region independently;
+    those before ``region_arch`` (format 2) are cnn teams."""
     sizes = dict(payload["config"]["train"]["policy"])
+    sizes.setdefault("region_arch", "cnn")
     sizes.setdefault("cell_channels", 8)
     sizes.setdefault("region_draws", "independent")
     return from_dict(PolicyConfig, sizes)

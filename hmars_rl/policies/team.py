@@ -19,10 +19,12 @@ from torch import nn
 
 from hmars_rl.envs.config import GROUPS
 from hmars_rl.envs.core import SearchCore
+from hmars_rl.envs.region_tokens import RegionTokens, max_degree, neighbour_lists
 from hmars_rl.policies.cell import CellPolicy
 from hmars_rl.policies.config import PolicyConfig
-from hmars_rl.policies.critic import CentralCritic
+from hmars_rl.policies.critic import CentralCritic, pooled_state
 from hmars_rl.policies.region import RegionPolicy, region_pool_matrix
+from hmars_rl.policies.region_graph import GraphCritic, RegionGraphPolicy, adjacency_matrices
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,10 +64,15 @@ class GroupPolicies(nn.Module):
     def __init__(self, spec: TeamSpec, group: str, cfg: PolicyConfig):
         super().__init__()
         ids, n = spec.agents(group), len(spec.agent_groups)
-        self.region = RegionPolicy(spec.image_channels, cfg.region_hidden)
         self.cell = CellPolicy(spec.window_channels, spec.window, spec.n_actions, cfg.cell_hidden, cfg.cell_channels)
-        self.region_critic = CentralCritic(spec.state_channels, ids, n, cfg.critic_hidden)
-        self.cell_critic = CentralCritic(spec.state_channels, ids, n, cfg.critic_hidden)
+        if cfg.region_arch == "graph":
+            self.region = RegionGraphPolicy(cfg.region_patch, cfg.graph_hidden, cfg.graph_layers)
+            self.region_critic = GraphCritic(cfg.region_patch, ids, n, cfg.graph_hidden)
+            self.cell_critic = GraphCritic(cfg.region_patch, ids, n, cfg.graph_hidden)
+        else:
+            self.region = RegionPolicy(spec.image_channels, cfg.region_hidden)
+            self.region_critic = CentralCritic(spec.state_channels, ids, n, cfg.critic_hidden)
+            self.cell_critic = CentralCritic(spec.state_channels, ids, n, cfg.critic_hidden)
 
 
 class TeamPolicy(nn.Module):
@@ -76,11 +83,74 @@ class TeamPolicy(nn.Module):
         self.spec, self.cfg = spec, cfg
         self.groups = nn.ModuleDict({g: GroupPolicies(spec, g, cfg) for g in spec.groups})
 
+    def critic_state(self, state: torch.Tensor) -> torch.Tensor:
+        """A rollout's critic states as the critics read them: images pooled once for every critic
+        and epoch (cnn), region features as they are (graph)."""
+        return state if self.cfg.region_arch == "graph" else pooled_state(state)
+
 
 def region_pools(core: SearchCore) -> torch.Tensor:
     """(n_worlds, max_regions, G*G) pooling matrices of the core's worlds."""
     g = core.config.observation.global_size
     return torch.from_numpy(np.stack([region_pool_matrix(w, g, core.max_regions) for w in core.worlds])).to(core.device)
+
+
+def region_adjacency(core: SearchCore) -> torch.Tensor:
+    """(n_worlds, max_regions, max_regions) row-normalised region adjacency of the core's worlds."""
+    degree = max_degree(core.worlds)
+    lists = np.stack([neighbour_lists(w.finest.adjacency, w.finest.n_regions, core.max_regions, degree)
+                      for w in core.worlds])
+    return adjacency_matrices(torch.from_numpy(lists)).to(core.device)
+
+
+def region_structure(core: SearchCore, cfg: PolicyConfig) -> torch.Tensor:
+    """What the region policy of ``cfg.region_arch`` reads beside its observation, per map: the
+    pooling matrices (cnn) or the adjacency matrices (graph)."""
+    return region_adjacency(core) if cfg.region_arch == "graph" else region_pools(core)
+
+
+class ImageObserver:
+    """The cnn region policy's observations: PMF images per decision, the image state for the critics."""
+
+    def __init__(self, core: SearchCore):
+        self.core = core
+
+    def shared(self) -> torch.Tensor:
+        """What the decisions and the state of one step share (:meth:`SearchCore.pooled_maps`)."""
+        return self.core.pooled_maps()
+
+    def decisions(self, b: torch.Tensor, a: torch.Tensor, shared: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """(D, 9, G, G) the inputs of agent ``a[i]`` of environment ``b[i]``."""
+        return self.core.region_inputs(b, a, shared)
+
+    def state(self, shared: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """(B, 7, G, G) the critics' state."""
+        return self.core.state(shared)
+
+
+class TokenObserver(ImageObserver):
+    """The graph region policy's observations: region tokens per decision, region features for the critics."""
+
+    def __init__(self, core: SearchCore, patch: int):
+        super().__init__(core)
+        self.tokens = RegionTokens(core, patch)
+
+    def shared(self) -> torch.Tensor:
+        """(B, R, E) the per-region features (:meth:`RegionTokens.region_features`)."""
+        return self.tokens.region_features()
+
+    def decisions(self, b: torch.Tensor, a: torch.Tensor, shared: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """(D, R, F) the tokens of agent ``a[i]`` of environment ``b[i]``."""
+        return self.tokens.actor_tokens(b, a, shared)
+
+    def state(self, shared: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """(B, R, E) the critics' state."""
+        return self.tokens.region_features() if shared is None else shared
+
+
+def region_observer(core: SearchCore, cfg: PolicyConfig) -> ImageObserver:
+    """The observer of ``cfg.region_arch``'s region policy over ``core``."""
+    return TokenObserver(core, cfg.region_patch) if cfg.region_arch == "graph" else ImageObserver(core)
 
 
 def region_mask(core: SearchCore) -> torch.Tensor:
@@ -136,7 +206,9 @@ class Act:
     goal_logp: torch.Tensor  # (B, A)
     window: torch.Tensor  # (B, A, C, K, K)
     mask: torch.Tensor  # (B, A, n_actions)
-    images: Optional[torch.Tensor] = None  # (D, C, G, G) of the due agents, in torch.nonzero(due) order
+    #: the region inputs of the due agents, in torch.nonzero(due) order: (D, C, G, G) images (cnn)
+    #: or (D, R, F) tokens (graph)
+    images: Optional[torch.Tensor] = None
 
 
 def sample(logits: torch.Tensor, generator: Optional[torch.Generator], temperature: float = 1.0,
@@ -178,7 +250,8 @@ class TeamController:
         self.temperature = 0.0 if greedy else float(temperature)
         self.region_temperature = self.temperature if greedy or region_temperature is None else float(region_temperature)
         self.options = Options(core, policy.cfg.option_timeout)
-        self.pools = region_pools(core)
+        self.observer = region_observer(core, policy.cfg)
+        self.pools = region_structure(core, policy.cfg)
         self.generator = torch.Generator(device=core.device)
         self.generator.manual_seed(int(seed))
         self.slices = {g: torch.as_tensor(policy.spec.agents(g), dtype=torch.long) for g in policy.spec.groups}
@@ -186,8 +259,8 @@ class TeamController:
 
     @torch.no_grad()
     def act(self, pooled: Optional[torch.Tensor] = None) -> Act:
-        """One step's choices; ``pooled``: the core's :meth:`~SearchCore.pooled_maps` of this state,
-        when the caller has them (a rollout computes them for the critics' state too)."""
+        """One step's choices; ``pooled``: the observer's :meth:`~ImageObserver.shared` of this state,
+        when the caller has it (a rollout computes it for the critics' state too)."""
         core, B = self.core, self.core.B
         due = self.options.due()
         goal = torch.full((B, core.A), -1, dtype=torch.long)
@@ -195,7 +268,7 @@ class TeamController:
         images = None
         if bool(due.any()):
             due_b, due_a = torch.nonzero(due, as_tuple=True)
-            images = core.region_inputs(due_b, due_a, pooled)
+            images = self.observer.decisions(due_b, due_a, pooled)
             rmask = region_mask(core)
             for g, ids in self.slices.items():
                 rows = torch.nonzero(torch.isin(due_a, ids)).reshape(-1)  # the group's, in nonzero(due) order

@@ -54,7 +54,7 @@ WORKER_SEED_STRIDE = 10_007
 class Rollout:
     """What one rollout produced (time-major lists stacked to (B, T, ...))."""
 
-    state: torch.Tensor  # (B, T + 1, C, G, G)
+    state: torch.Tensor  # (B, T + 1, C, G, G) images (cnn) or (B, T + 1, R, E) region features (graph)
     window: torch.Tensor  # (B, T, A, C, K, K) float16
     mask: torch.Tensor  # (B, T, A, n_actions)
     action: torch.Tensor  # (B, T, A)
@@ -64,7 +64,7 @@ class Rollout:
     due: torch.Tensor  # (B, T, A) bool
     goal: torch.Tensor  # (B, T, A)
     goal_logp: torch.Tensor  # (B, T, A)
-    images: torch.Tensor  # (D, C, G, G) float16, the decisions in (b, t, a) order of due
+    images: torch.Tensor  # (D, C, G, G) images or (D, R, F) tokens, float16, the decisions in (b, t, a) order of due
     decision_world: torch.Tensor  # (D,)
     decision_rmask: torch.Tensor  # (D, R)
     episodes: list  # finished episodes: dicts of confirmed, defused, return
@@ -101,8 +101,8 @@ def collect(ctl, steps: int, stats: dict) -> Rollout:
     keep: dict[str, list] = {k: [] for k in _PER_ENV}
     images, worlds, rmasks, episodes = [], [], [], []
     for _ in range(steps):
-        pooled = core.pooled_maps()  # shared by the critics' state and the region images
-        keep["state"].append(core.state(pooled))
+        pooled = ctl.observer.shared()  # shared by the critics' state and the region inputs
+        keep["state"].append(ctl.observer.state(pooled))
         act = ctl.act(pooled)
         if act.images is not None:
             b, a = torch.nonzero(act.due, as_tuple=True)
@@ -125,7 +125,7 @@ def collect(ctl, steps: int, stats: dict) -> Rollout:
                     stats[k][b] = 0
             core.reset(mask=done)
             ctl.options.end(done)
-    keep["state"].append(core.state())
+    keep["state"].append(ctl.observer.state())
     out = {k: torch.stack(v, 1) for k, v in keep.items()}
     # Decisions in (b, t, a) order, to line up with torch.nonzero(due).
     order_keys, imgs = [], []

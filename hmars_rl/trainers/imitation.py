@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from hmars_rl.envs.config import EnvConfig
+from hmars_rl.errors import ConfigError
 from hmars_rl.policies.team import TeamPolicy
 from hmars_rl.trainers import bc, teacher
 from hmars_rl.trainers.config import TrainConfig
@@ -30,7 +31,8 @@ class Imitation:
     in which the learner's team drives and the teacher labels, each followed by cloning on all
     the data so far.
 
-    :param pools: the training maps' pooling matrices (:func:`~hmars_rl.policies.team.region_pools`).
+    :param pools: what the training maps' region policy reads per map
+        (:func:`~hmars_rl.policies.team.region_structure`).
     """
 
     def __init__(self, env_cfg: EnvConfig, cfg: TrainConfig, pools: torch.Tensor):
@@ -38,6 +40,9 @@ class Imitation:
 
     def _settings(self, epochs: int, seed: int, step0: int = 0, epoch_fraction: float = 1.0) -> bc.CloneSettings:
         tc = self.cfg.teacher
+        if self.cfg.policy.region_arch == "graph" and tc.augment_regions:
+            raise ConfigError("train.teacher.augment_regions: the image symmetries are the cnn region policy's; "
+                              "the graph policy's tokens have none (set it false, or policy.region_arch: cnn)")
         return bc.CloneSettings(epochs, tc.batch_size, tc.lr, seed, step0, epoch_fraction, tc.augmented_levels)
 
     def run(self, policy: TeamPolicy, log: Callable[[str, float, int], None],

@@ -39,8 +39,7 @@ from torchrl.objectives.value.functional import vec_generalized_advantage_estima
 
 from hmars_rl.envs.core import SearchCore
 from hmars_rl.errors import TrainingDivergedError
-from hmars_rl.policies.critic import pooled_state
-from hmars_rl.policies.team import TeamPolicy, region_pools
+from hmars_rl.policies.team import TeamPolicy, region_structure
 from hmars_rl.trainers.collectors import Rollout
 from hmars_rl.trainers.config import PPOConfig
 from hmars_rl.trainers.semimdp import option_advantages
@@ -128,7 +127,7 @@ class MAPPO:
 
     def __init__(self, policy: TeamPolicy, core: SearchCore, cfg: PPOConfig, seed: int):
         self.policy, self.core, self.cfg = policy, core, cfg
-        self.pools = region_pools(core)
+        self.pools = region_structure(core, policy.cfg)
         self.teacher = copy.deepcopy(policy).eval()  # the cloned teacher, frozen: the KL anchor
         for p in self.teacher.parameters():
             p.requires_grad_(False)
@@ -193,8 +192,8 @@ class MAPPO:
     # ------------------------------------------------------------------ batches
 
     def _cell_batch(self, ro: Rollout, g: str, states: Optional[torch.Tensor] = None) -> TensorDict:
-        """:param states: ``pooled_state(ro.state)``, when the caller has it already."""
-        states = pooled_state(ro.state) if states is None else states
+        """:param states: ``policy.critic_state(ro.state)``, when the caller has it already."""
+        states = self.policy.critic_state(ro.state) if states is None else states
         ids = torch.as_tensor(self.policy.spec.agents(g))
         B, T = ro.reward.shape
         critic = self.policy.groups[g].cell_critic
@@ -218,8 +217,8 @@ class MAPPO:
         }, batch_size=(n,))
 
     def _region_batch(self, ro: Rollout, g: str, states: Optional[torch.Tensor] = None) -> Optional[TensorDict]:
-        """:param states: ``pooled_state(ro.state)``, when the caller has it already."""
-        states = pooled_state(ro.state) if states is None else states
+        """:param states: ``policy.critic_state(ro.state)``, when the caller has it already."""
+        states = self.policy.critic_state(ro.state) if states is None else states
         spec = self.policy.spec
         ids = torch.as_tensor(spec.agents(g))
         B, T = ro.reward.shape
@@ -299,7 +298,7 @@ class MAPPO:
         lr = self.learning_rate(iteration)
         for group in self.opt.param_groups:
             group["lr"] = lr
-        states = pooled_state(ro.state)
+        states = self.policy.critic_state(ro.state)
         params = list(self.policy.parameters())
         for (g, level), loss_fn in self.losses.items():
             if cfg.train_levels not in ("both", level):

@@ -35,7 +35,8 @@ from hmars_rl.envs.core import SearchCore
 from hmars_rl.envs.factory import build_grid, build_world
 from hmars_rl.envs.view import planner_view
 from hmars_rl.planning import make_planner
-from hmars_rl.policies.team import TeamController, TeamPolicy, agent_regions, region_mask
+from hmars_rl.policies.config import PolicyConfig
+from hmars_rl.policies.team import TeamController, TeamPolicy, agent_regions, region_mask, region_observer
 
 
 def _teacher_regions(decisions: list[dict], core, here: torch.Tensor) -> torch.Tensor:
@@ -50,14 +51,17 @@ def _teacher_regions(decisions: list[dict], core, here: torch.Tensor) -> torch.T
 
 
 def rollout(env_config: EnvConfig, map_offsets: list[int], n_envs: int, steps: int, seed: int, region_every: int,
-            learner: Optional[dict] = None, beta: float = 1.0) -> dict[str, np.ndarray]:
-    """One teacher rollout (a worker's job); ``learner``: the state dict and config of a TeamPolicy."""
+            learner: Optional[dict] = None, beta: float = 1.0, policy_cfg: Optional[PolicyConfig] = None
+            ) -> dict[str, np.ndarray]:
+    """One teacher rollout (a worker's job); ``learner``: the state dict and config of a TeamPolicy;
+    ``policy_cfg``: the team's config, whose region policy decides what a region sample observes."""
 
     torch.set_num_threads(1)
     worlds = [build_world(build_grid(env_config.map, seed_offset=o), env_config.hierarchy) for o in map_offsets]
     core = SearchCore(env_config, worlds, n_envs)
     core.reset(seed=seed)
     ctl = TeamController(_learner(learner), core, seed=seed) if learner is not None else None
+    observer = region_observer(core, policy_cfg or PolicyConfig())
     rng = np.random.default_rng(seed)
     planners = [make_planner("hmars", env_config) for _ in range(n_envs)]
     views = [planner_view(core, b) for b in range(n_envs)]
@@ -71,7 +75,7 @@ def rollout(env_config: EnvConfig, map_offsets: list[int], n_envs: int, steps: i
             # Observed before this step's goals are written: a mate's goal channel shows the goals
             # held when the region is chosen, as the controller's images do.
             b, a = torch.nonzero(goals >= 0, as_tuple=True)
-            region["images"].append(core.region_inputs(b, a).numpy().astype(np.float16))
+            region["images"].append(observer.decisions(b, a).numpy().astype(np.float16))
             region["world"].append(core.world_of_env[b].numpy())
             region["target"].append(goals[b, a].numpy())
             region["agent"].append(a.numpy())
@@ -131,13 +135,15 @@ class TeacherJob:
     #: probability ``1 - beta`` per environment and step; None: the teacher alone
     learner: Optional[dict] = None
     beta: float = 1.0
+    #: the team's PolicyConfig (its region_arch decides what a region sample observes); None: the default
+    policy: Optional[PolicyConfig] = None
 
     @classmethod
     def of(cls, train, seed: int, learner: Optional[dict] = None) -> "TeacherJob":
         """The job of a run's ``train`` config (its ``teacher`` section) with ``seed``."""
         tc = train.teacher
         return cls(train.train_maps, tc.envs, tc.steps, seed, tc.region_every, tc.workers, learner,
-                   tc.dagger_beta if learner is not None else 1.0)
+                   tc.dagger_beta if learner is not None else 1.0, train.policy)
 
 
 def collect(env_config: EnvConfig, job: TeacherJob) -> dict[str, np.ndarray]:
@@ -151,7 +157,7 @@ def collect(env_config: EnvConfig, job: TeacherJob) -> dict[str, np.ndarray]:
     shares = np.array_split(np.arange(n_maps), workers) if n_maps >= workers else [np.arange(n_maps)] * workers
     envs = [len(x) for x in np.array_split(np.arange(n_envs), workers)]
     jobs = [(env_config, [int(i) for i in share], e, job.steps, job.seed * 1000 + k, job.region_every, job.learner,
-             job.beta)
+             job.beta, job.policy)
             for k, (share, e) in enumerate(zip(shares, envs))]
     if workers == 1:
         threads = torch.get_num_threads()
@@ -175,6 +181,7 @@ def two_rollouts(exp, train_envs: int, val_envs: int, level: str, region_every: 
     every = tc.region_every if region_every is None else region_every
     out = {}
     for split, envs, seed in (("train", train_envs, 0), ("val", val_envs, 99)):
-        raw = collect(env, TeacherJob(exp.train.train_maps, envs, tc.steps, seed, every, tc.workers))
+        raw = collect(env, TeacherJob(exp.train.train_maps, envs, tc.steps, seed, every, tc.workers,
+                                      policy=exp.train.policy))
         out[split] = {k: torch.from_numpy(v) for k, v in raw.items() if k.startswith(f"{level}_")}
     return out

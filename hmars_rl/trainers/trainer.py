@@ -40,7 +40,7 @@ from hmars_rl.envs.core import SearchCore
 from hmars_rl.envs.factory import make_worlds
 from hmars_rl.errors import ConfigError, TrainingDivergedError
 from hmars_rl.policies.checkpoint import build_policy, team_payload
-from hmars_rl.policies.team import TeamSpec, region_pools
+from hmars_rl.policies.team import TeamSpec, region_structure
 from hmars_rl.trainers.callbacks import Callback, CallbackList, default_callbacks
 from hmars_rl.trainers.collectors import CollectionJob, make_collector
 from hmars_rl.trainers.config import TrainConfig
@@ -162,7 +162,7 @@ class Trainer:
 
     def _imitation(self) -> None:
         self.callbacks.on_phase_start(self, "imitation")
-        out = Imitation(self.env, self.train, region_pools(self.core)).run(
+        out = Imitation(self.env, self.train, region_structure(self.core, self.train.policy)).run(
             self.policy, self.log, lambda epoch: self.callbacks.on_epoch_end(self, epoch))
         self.counters.update(phase="imitation", teacher_samples=out.teacher_samples, teacher_agreement=out.agreement)
         self.say("imitation: teacher agreement " + ", ".join(f"{k} {v:.3f}" for k, v in out.agreement.items()))
