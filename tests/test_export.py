@@ -24,7 +24,7 @@ from hmars_rl.errors import CheckpointError, ConfigError
 from hmars_rl.export import (export_checkpoint, export_map, export_team, manifest_schema, read_manifest,
                              read_model_metadata, validate_manifest)
 from hmars_rl.policies.region import MASKED_LOGIT
-from hmars_rl.policies.team import TeamController, TeamSpec, region_mask, region_pools
+from hmars_rl.policies.team import TeamController, TeamSpec, region_adjacency, region_mask, region_pools
 from hmars_rl.policies.checkpoint import save_checkpoint
 from hmars_rl.policies.config import PolicyConfig
 from hmars_rl.policies.checkpoint import build_policy
@@ -330,3 +330,40 @@ def test_maps_that_do_not_fit_are_refused_naming_both_counts(exported, tmp_path)
     assert set(manifest["maps"]) == {world.grid.name, "small"} and manifest["maps"]["small"] == entry
     arrays = dict(np.load(folder / entry["file"]))
     assert arrays["region_of_cell"].shape == (9, 11) and arrays["pool"].shape == (r_max, 16 * 16)
+
+
+def test_a_graph_teams_region_model_takes_any_region_count(tmp_path, one_thread):
+    """The graph region model's ``regions`` axis is dynamic: ONNX Runtime gives torch's logits for the
+    map's own tokens (from the simulator) and for more regions than the export was traced at; a
+    map with more regions than max_regions is added, not refused."""
+    from hmars_rl.envs.region_tokens import RegionTokens
+
+    env = make_env(24, 30, 4)
+    world = make_worlds(env, 1)[0]
+    core = SearchCore(env, [world], 2)
+    cfg = PolicyConfig(region_arch="graph", region_patch=4, graph_hidden=16)
+    policy = build_policy(TeamSpec.of(core), cfg, seed=0)
+    export_team(policy, env, world, tmp_path)
+    manifest = read_manifest(tmp_path)
+    arrays = dict(np.load(tmp_path / manifest["maps"][world.grid.name]["file"]))
+    assert manifest["region_arch"] == "graph" and len(manifest["observations"]["tokens"]) == \
+        manifest["sizes"]["token_features"]
+    session = ort.InferenceSession(str(tmp_path / "humans_region.onnx"))
+    region = policy.groups["humans"].region
+    core.reset(seed=0)
+    tokens = RegionTokens(core, 4).actor_tokens(torch.tensor([0, 1, 1]), torch.tensor([2, 3, 0]))
+    k = world.finest.n_regions
+    gen = torch.Generator().manual_seed(0)
+    for t, adj in ((tokens, torch.from_numpy(arrays["adjacency_mean"])),
+                   (torch.rand(3, k + 9, tokens.shape[2], generator=gen), torch.rand(k + 9, k + 9, generator=gen))):
+        mask = torch.rand(t.shape[:2], generator=gen) < 0.7
+        mask[:, 0] = True
+        with torch.no_grad():
+            want = region(t, adj, mask).numpy()
+        (got,) = session.run(None, {"tokens": t.numpy(), "adjacency": adj.numpy(), "mask": mask.float().numpy()})
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-4)
+    np.testing.assert_allclose(arrays["adjacency_mean"], region_adjacency(core)[0].numpy(), atol=1e-7)
+    big = tmp_path / "big.npy"
+    np.save(big, np.zeros((48, 50), dtype=np.uint8))  # more regions than this export's max_regions
+    entry = export_map(tmp_path, str(big))
+    assert entry["n_regions"] > manifest["sizes"]["max_regions"]

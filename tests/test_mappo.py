@@ -18,10 +18,11 @@ from hmars_rl.policies.checkpoint import build_policy
 from .test_trainers import tiny
 
 
-def make_trainer(**ppo):
+def make_trainer(arch: str = "cnn", **ppo):
     ppo = {"kl_coef": 0.0, **ppo}
     exp = tiny("/nonexistent", envs=4, rollout_steps=24, minibatch_size=48, entropy_coef=0.0,
                critic_warmup_iterations=1, **ppo)
+    exp.train.policy.region_arch = arch
     core = SearchCore(exp.env, make_worlds(exp.env, 1), exp.train.ppo.envs)
     policy = build_policy(TeamSpec.of(core), exp.train.policy, 0)
     collector = DirectCollector(CollectorConfig(), CollectionJob(exp.env, 1, exp.train.ppo.rollout_steps, 0), policy, core)
@@ -37,9 +38,9 @@ def log_probs(trainer, group: str, level: str, td) -> torch.Tensor:
     return torch.log_softmax(logits, -1).gather(-1, td[key + ("action",)][..., None].long())[..., 0]
 
 
-@pytest.mark.parametrize("level", ["cell", "region"])
-def test_an_update_raises_the_log_probability_of_advantaged_actions(level):
-    trainer = make_trainer()
+@pytest.mark.parametrize("level,arch", [("cell", "cnn"), ("region", "cnn"), ("region", "graph")])
+def test_an_update_raises_the_log_probability_of_advantaged_actions(level, arch):
+    trainer = make_trainer(arch)
     ro = trainer.collect()
     batches = {g: trainer._cell_batch(ro, g) if level == "cell" else trainer._region_batch(ro, g)
                for g in trainer.policy.spec.groups}

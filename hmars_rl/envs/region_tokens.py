@@ -145,7 +145,17 @@ class RegionTokens:
             neighbours[wi] = neighbour_lists(fin.adjacency, fin.n_regions, R, self.degree)
         dev = core.device
         self.world_slot = torch.from_numpy(slot).to(dev)
-        self.world_inv_count = torch.from_numpy(np.where(count > 0, 1.0 / np.maximum(count, 1.0), 0.0)).to(dev)
+        # Each world's free cells (padded with the dummy slot) and their slots and regions: a
+        # recomputation reads these cells only.
+        n_free = max(w.grid.n_free for w in core.worlds)
+        free = np.full((n, n_free), core.HW, dtype=np.int64)
+        for wi, w in enumerate(core.worlds):
+            free[wi, : w.grid.n_free] = w.grid.cells[:, 0] * core.W + w.grid.cells[:, 1]
+        self.world_free_cells = torch.from_numpy(free).to(dev)
+        free_slot = np.take_along_axis(slot, free, 1)
+        self.world_free_slot = torch.from_numpy(free_slot).to(dev)
+        self.world_free_region = torch.from_numpy(np.where(free_slot < self.n_slots, free_slot // self.PP, R)).to(dev)
+        self.world_inv_float = torch.from_numpy(np.where(count > 0, 1.0 / np.maximum(count, 1.0), 0.0)).float().to(dev)
         self.world_static = torch.from_numpy(static).view(n, R, 2 * self.PP).to(dev)
         self.world_size = torch.from_numpy(size).to(dev)
         self.world_scale = torch.from_numpy(scale).to(dev)
@@ -165,18 +175,26 @@ class RegionTokens:
         if envs.numel() == 0:
             return
         core = self.core
-        slot = self.world_slot[core.world_of_env[envs]]
-        belief, searched = core.belief[envs], core.searched[envs]
-        e = envs.numel()
-        self.belief_sum[envs] = torch.zeros(e, self.n_slots + 1, dtype=torch.float64, device=core.device).scatter_add_(
-            1, slot, belief.double())
-        self.searched_sum[envs] = torch.zeros(e, self.n_slots + 1, dtype=torch.float64,
-                                              device=core.device).scatter_add_(1, slot, searched.double())
-        region = torch.where(slot < self.n_slots, slot // self.PP, torch.full_like(slot, self.R))
-        self.info_sum[envs] = torch.zeros(e, self.R + 1, dtype=torch.float64, device=core.device).scatter_add_(
-            1, region, self._information(belief).double())
-        self.mirror_belief[envs] = belief
-        self.mirror_searched[envs] = searched
+        e, dev = envs.numel(), core.device
+        every = e == core.B  # envs is sorted and distinct (torch.nonzero): every environment
+        rows = (lambda t: t) if every else (lambda t: torch.index_select(t, 0, envs))
+        worlds = core.world_of_env[envs]
+        one = len(core.worlds) == 1  # one world's tables broadcast, no copy per environment
+        of_world = (lambda t: t[:1].expand(e, -1)) if one else (lambda t: torch.index_select(t, 0, worlds))
+        cells, slot = of_world(self.world_free_cells), of_world(self.world_free_slot)
+        belief, searched = rows(core.belief), rows(core.searched)
+        p, seen = torch.gather(belief, 1, cells), torch.gather(searched, 1, cells).float()
+        # float32 sums over a pixel's few cells, kept in float64 from here on
+        sums = [torch.zeros(e, self.n_slots + 1, device=dev).scatter_add_(1, slot, p).double(),
+                torch.zeros(e, self.n_slots + 1, device=dev).scatter_add_(1, slot, seen).double(),
+                torch.zeros(e, self.R + 1, device=dev).scatter_add_(1, of_world(self.world_free_region),
+                                                                    self._information(p)).double()]
+        for table, value in zip((self.belief_sum, self.searched_sum, self.info_sum, self.mirror_belief,
+                                 self.mirror_searched), sums + [belief, searched]):
+            if every:
+                table.copy_(value)
+            else:
+                table.index_copy_(0, envs, value)
 
     def _touched(self) -> torch.Tensor:
         """(B, F) flat cells a step can have changed: the footprints at the agents' cells, the mines."""
@@ -195,7 +213,7 @@ class RegionTokens:
         once = (torch.gather(self._scratch, 1, flat) == order) & (flat < core.HW)  # one copy per cell
         new_b, old_b = torch.gather(core.belief, 1, flat), torch.gather(self.mirror_belief, 1, flat)
         new_s, old_s = torch.gather(core.searched, 1, flat), torch.gather(self.mirror_searched, 1, flat)
-        slot = torch.gather(self.world_slot[core.world_of_env], 1, flat)
+        slot = torch.take(self.world_slot, core.world_of_env[:, None] * (core.HW + 1) + flat)
         w = once.double()
         self.belief_sum.scatter_add_(1, slot, (new_b.double() - old_b.double()) * w)
         self.searched_sum.scatter_add_(1, slot, (new_s.double() - old_s.double()) * w)
@@ -222,12 +240,24 @@ class RegionTokens:
     # ------------------------------------------------------------------ the tokens
 
     def patches(self) -> torch.Tensor:
-        """(B, R, 4 * P * P) every region's patch (:data:`PATCH_CHANNELS`, flattened row-major)."""
-        core, B = self.core, self.core.B
-        inv = self.world_inv_count[core.world_of_env]
-        belief = (self.belief_sum[:, : self.n_slots] * inv).float().view(B, self.R, self.PP)
-        searched = (self.searched_sum[:, : self.n_slots] * inv).float().view(B, self.R, self.PP)
-        return torch.cat([belief, searched, self.world_static[core.world_of_env]], 2)
+        """(B, R, 4 * P * P) every region's patch (:data:`PATCH_CHANNELS`, flattened row-major); no sync."""
+        out = torch.empty(self.core.B, self.R, len(PATCH_CHANNELS) * self.PP, device=self.core.device)
+        self._write_patches(out)
+        return out
+
+    def _write_patches(self, out: torch.Tensor) -> None:
+        """Fill ``out[..., :4 P^2]`` in place (one pass per channel: no temporaries of that size)."""
+        B, R, PP = self.core.B, self.R, self.PP
+        inv = self._per_env(self.world_inv_float).view(-1, R, PP)
+        for c, sums in enumerate((self.belief_sum, self.searched_sum)):
+            part = out[..., c * PP : (c + 1) * PP]
+            part.copy_(sums[:, : self.n_slots].view(B, R, PP))  # float64 -> float32 in the copy
+            part.mul_(inv)
+        out[..., 2 * PP : 4 * PP].copy_(self._per_env(self.world_static).expand(B, -1, -1))
+
+    def _per_env(self, table: torch.Tensor) -> torch.Tensor:
+        """A per-world table's rows for every environment (one world: its row, broadcast, no copy)."""
+        return table if table.shape[0] == 1 else torch.index_select(table, 0, self.core.world_of_env)
 
     def _group_counts(self, which: torch.Tensor, region: torch.Tensor) -> torch.Tensor:
         out = torch.zeros(self.core.B, self.R + 1, device=self.core.device)
@@ -257,7 +287,11 @@ class RegionTokens:
     def region_features(self) -> torch.Tensor:
         """(B, R, 4 P^2 + 8) the per-region part of every token; also the critics' state. Syncs first."""
         self.sync()
-        return torch.cat([self.patches(), self.region_scalars()], 2)
+        start = len(PATCH_CHANNELS) * self.PP
+        out = torch.empty(self.core.B, self.R, start + len(REGION_SCALARS), device=self.core.device)
+        self._write_patches(out)
+        out[..., start:] = self.region_scalars()
+        return out
 
     def agent_scalars(self, b: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """(D, R, 5) :data:`AGENT_SCALARS` of agent ``a[i]`` of environment ``b[i]``.

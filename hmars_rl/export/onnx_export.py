@@ -5,7 +5,10 @@ Per group (drones, humans) and level (region, cell) one single-file ONNX model (
 uses: ``<group>_region.onnx`` (``images``, ``pool``, ``mask`` -> ``logits``) and
 ``<group>_cell.onnx`` (``window``, ``mask`` -> ``logits``). The region model takes the pooling
 matrix as an *input*, so one export serves every map of its fixed sizes (global size G, padded
-region count R_max); the map enters only through the files of ``maps/``.
+region count R_max); the map enters only through the files of ``maps/``. A graph team's region
+model (``policy.region_arch: graph``) reads ``tokens`` (batch, regions, F), ``adjacency``
+(regions, regions) and ``mask`` (batch, regions), its ``regions`` axis dynamic: any map, any
+region count.
 
 Beside the models: ``export.json`` (the manifest: schema version, observation channels, action
 map, option rules, region grid, groups and agent order, the models' tensors, the maps), its
@@ -32,9 +35,11 @@ import torch
 from hmars_rl.config import from_dict, to_dict
 from hmars_rl.envs.config import EnvConfig
 from hmars_rl.envs.factory import build_grid, build_world
+from hmars_rl.envs.region_tokens import max_degree, neighbour_lists, token_layout
 from hmars_rl.errors import ConfigError
 from hmars_rl.policies.checkpoint import env_of_checkpoint, load_policy, versions
 from hmars_rl.policies.region import MASKED_LOGIT, region_pool_matrix
+from hmars_rl.policies.region_graph import adjacency_matrices
 from hmars_rl.world import World
 from hmars_rl.world.grid import MOVE_NAMES, MOVES, n_moves
 from hmars_rl.world.paths import distance_grid
@@ -42,7 +47,8 @@ from hmars_rl.world.paths import distance_grid
 #: Bump when a tensor, a channel or a manifest field changes meaning.
 # 2: regional channels 6-7 are region_information and mates_goals (were entropy, obstacles);
 # 3: the window's channel 6, mate_progress, and options.region_draws
-SCHEMA_VERSION = 3
+# 4: region_arch, the graph region model (tokens, a dynamic regions axis), maps' adjacency_mean
+SCHEMA_VERSION = 4
 #: Default opset: the newest one Unity Sentis reads (7-15); ONNX Runtime and Unreal NNE read it too.
 OPSET = 15
 #: The model property that holds the manifest (as JSON, less ``maps``).
@@ -119,8 +125,23 @@ def action_table(connectivity: int) -> list[dict]:
     return moves + [{"index": len(moves), "name": "defuse", "delta": None}]
 
 
+#: How a graph team's region tokens are computed (``tokens`` of the manifest; the definition is
+#: :mod:`hmars_rl.envs.region_tokens`).
+TOKEN_RULES = {
+    "definition": "hmars_rl/envs/region_tokens.py (RegionTokens.actor_tokens)",
+    "patch": "region k's bounding box (h x w cells) at scale = max(h, w, P) / P cells per pixel, centred: "
+             "pixel (floor((r - r0) / scale) + (P - ceil(h / scale)) // 2, same for columns), clipped to P - 1",
+    "patch_channels": "belief: mean p of the region's cells in the pixel; searched: their searched share; region: "
+                      "the region's cells over the pixel's box cells; obstacles: blocked box cells over box cells",
+    "units": "lengths in region widths, sqrt(free cells / regions); sizes in mean region sizes; information: the "
+             "region's bits (one drone reading) over the mean region size",
+    "adjacency": "the map's adjacency_mean array: row k is 1/deg(k) on k's neighbours",
+}
+
+
 def build_manifest(spec, env: EnvConfig, option_timeout: int, max_regions: int, *, opset: int = OPSET,
-                   source: Optional[dict] = None, region_draws: str = "independent") -> dict[str, Any]:
+                   source: Optional[dict] = None, region_draws: str = "independent", region_arch: str = "cnn",
+                   region_patch: int = 8) -> dict[str, Any]:
     """The manifest of an export (everything but ``maps``).
 
     :param spec: the team's :class:`~hmars_rl.policies.team.TeamSpec`.
@@ -128,6 +149,8 @@ def build_manifest(spec, env: EnvConfig, option_timeout: int, max_regions: int, 
     :param option_timeout: steps after which a region option ends.
     :param max_regions: R_max, the padded region count of the region models.
     :param region_draws: how the team samples region choices (``PolicyConfig.region_draws``).
+    :param region_arch: the team's region policy (``PolicyConfig.region_arch``); graph: ``region_patch``
+        is its patch side.
     :param source: where the weights came from (checkpoint path and digest), or ``None``.
     """
 
@@ -150,13 +173,18 @@ def build_manifest(spec, env: EnvConfig, option_timeout: int, max_regions: int, 
               for i, (n, r, m) in enumerate(WINDOW_CHANNELS)]
     batch = "batch"
     models = {}
+    tokens = list(token_layout(region_patch)) if region_arch == "graph" else []
     for group in spec.groups:
-        models[f"{group}_region"] = {
-            "file": f"{group}_region.onnx", "group": group, "level": "region",
-            "inputs": [_tensor("images", [batch, len(images), g, g]), _tensor("pool", [max_regions, g * g]),
-                       _tensor("mask", [batch, max_regions])],
-            "outputs": [_tensor("logits", [batch, max_regions])],
-        }
+        if region_arch == "graph":
+            inputs = [_tensor("tokens", [batch, "regions", len(tokens)]), _tensor("adjacency", ["regions", "regions"]),
+                      _tensor("mask", [batch, "regions"])]
+            outputs = [_tensor("logits", [batch, "regions"])]
+        else:
+            inputs = [_tensor("images", [batch, len(images), g, g]), _tensor("pool", [max_regions, g * g]),
+                      _tensor("mask", [batch, max_regions])]
+            outputs = [_tensor("logits", [batch, max_regions])]
+        models[f"{group}_region"] = {"file": f"{group}_region.onnx", "group": group, "level": "region",
+                                     "inputs": inputs, "outputs": outputs}
         models[f"{group}_cell"] = {
             "file": f"{group}_cell.onnx", "group": group, "level": "cell",
             "inputs": [_tensor("window", [batch, len(window), k, k]), _tensor("mask", [batch, n_act])],
@@ -168,9 +196,12 @@ def build_manifest(spec, env: EnvConfig, option_timeout: int, max_regions: int, 
         "schema_version": SCHEMA_VERSION,
         "producer": {**made_by, "onnx": onnx.__version__, "opset": int(opset)},
         "source": source,
+        "region_arch": region_arch,
         "sizes": {"global_size": g, "window": k, "window_radius": (k - 1) // 2, "max_regions": int(max_regions),
-                  "n_actions": n_act, "image_channels": len(images), "window_channels": len(window)},
-        "observations": {"images": images, "window": window,
+                  "n_actions": n_act, "image_channels": len(images), "window_channels": len(window),
+                  "token_features": len(tokens), "region_patch": int(region_patch)},
+        "observations": {"images": images, "window": window, "tokens": tokens,
+                         "tokens_rules": TOKEN_RULES if tokens else {},
                          "window_layout": "window[c, i, j] is the cell (row + i - r, col + j - r), r = window_radius"},
         "actions": actions,
         "masked_logit": MASKED_LOGIT,
@@ -206,7 +237,7 @@ def manifest_schema() -> dict:
     rng = {"type": "array", "prefixItems": [{"type": "number"}, {"type": ["number", "null"]}], "items": False,
            "minItems": 2}  # a null high end: bounded by the map, not the config
     text = {"type": "string"}
-    dim = {"anyOf": [pos, {"const": "batch"}]}
+    dim = {"anyOf": [pos, {"enum": ["batch", "regions"]}]}
     tensor = _obj({"name": text, "shape": {"type": "array", "items": dim, "minItems": 1},
                    "dtype": {"const": "float32"}})
     tensors = {"type": "array", "items": tensor, "minItems": 1}
@@ -227,10 +258,14 @@ def manifest_schema() -> dict:
             "producer": _obj({"hmars_rl": text, "torch": text, "onnx": text,
                               "opset": {"type": "integer", "minimum": 15}}),
             "source": {"anyOf": [{"type": "object"}, {"type": "null"}]},
+            "region_arch": {"enum": ["cnn", "graph"]},
             "sizes": _obj({k: pos for k in ("global_size", "window", "max_regions", "n_actions", "image_channels",
-                                            "window_channels")} | {"window_radius": count}),
+                                            "window_channels", "region_patch")}
+                          | {"window_radius": count, "token_features": count}),
             "observations": _obj({"images": {"type": "array", "items": image_channel},
-                                  "window": {"type": "array", "items": _obj(channel)}, "window_layout": text}),
+                                  "window": {"type": "array", "items": _obj(channel)},
+                                  "tokens": {"type": "array", "items": text}, "tokens_rules": {"type": "object"},
+                                  "window_layout": text}),
             "actions": {"type": "array", "minItems": 2,
                         "items": _obj({"index": count, "name": {"enum": [*MOVE_NAMES, "defuse"]}, "delta": delta})},
             "masked_logit": {"type": "number"},
@@ -268,8 +303,11 @@ def validate_manifest(manifest: dict) -> None:
     g, r = sizes["global_size"], sizes["max_regions"]
     for name, m in manifest["models"].items():
         shapes = {t["name"]: t["shape"] for t in m["inputs"] + m["outputs"]}
-        want = ({"images": ["batch", sizes["image_channels"], g, g], "pool": [r, g * g], "mask": ["batch", r],
-                 "logits": ["batch", r]} if m["level"] == "region" else
+        graph = {"tokens": ["batch", "regions", sizes["token_features"]], "adjacency": ["regions", "regions"],
+                 "mask": ["batch", "regions"], "logits": ["batch", "regions"]}
+        want = ((graph if manifest["region_arch"] == "graph" else
+                 {"images": ["batch", sizes["image_channels"], g, g], "pool": [r, g * g], "mask": ["batch", r],
+                  "logits": ["batch", r]}) if m["level"] == "region" else
                 {"window": ["batch", sizes["window_channels"], sizes["window"], sizes["window"]],
                  "mask": ["batch", sizes["n_actions"]], "logits": ["batch", sizes["n_actions"]]})
         if shapes != want:
@@ -313,7 +351,8 @@ def map_arrays(world: World, global_size: int, max_regions: int, *,
     """The region arrays a simulator needs for one map, padded to ``max_regions`` regions (finest level).
 
     ``region_of_cell`` (H, W) int32 (-1 on obstacles), ``pool`` (R, G*G) float32, ``region_mask``
-    (R,) float32 (1 on the map's regions), ``adjacency`` (R, R) uint8, ``medoids`` (R, 2) int32
+    (R,) float32 (1 on the map's regions), ``adjacency`` (R, R) uint8, ``adjacency_mean`` (R, R)
+    float32 (row k: 1/deg(k) on k's neighbours, the graph region model's input), ``medoids`` (R, 2) int32
     [row, col] (-1 on padding), ``region_sizes`` (R,) int32 cells; with ``goal_distances`` also
     ``goal_distance`` (R, H, W) float32 path distance of every cell to each region (inf on obstacles,
     unreachable cells and padding), the ``d`` of the goal-progress channel.
@@ -331,6 +370,8 @@ def map_arrays(world: World, global_size: int, max_regions: int, *,
         "pool": region_pool_matrix(world, global_size, max_regions),
         "region_mask": (np.arange(max_regions) < k).astype(np.float32),
         "adjacency": adjacency, "medoids": medoids, "region_sizes": sizes,
+        "adjacency_mean": adjacency_matrices(torch.from_numpy(
+            neighbour_lists(level.adjacency, k, max_regions, max_degree([world]))[None]))[0].numpy(),
     }
     if goal_distances:
         dist = np.full((max_regions, *grid.shape), np.inf, dtype=np.float32)
@@ -375,7 +416,10 @@ def export_map(export_dir: str | Path, map_name: str, *, maps_dir=None, goal_dis
     manifest = read_manifest(folder)
     world = _load_world(from_dict(EnvConfig, manifest["env_config"]), map_name, maps_dir)
     sizes = manifest["sizes"]
-    entry = write_map(folder, world, sizes["global_size"], sizes["max_regions"], goal_distances=goal_distances)
+    r_max = sizes["max_regions"]
+    if manifest["region_arch"] == "graph":  # its region axis is dynamic: the map's own count fits
+        r_max = max(r_max, world.finest.n_regions)
+    entry = write_map(folder, world, sizes["global_size"], r_max, goal_distances=goal_distances)
     manifest["maps"][entry["name"]] = entry
     _write_json(folder / MANIFEST, manifest)
     return entry
@@ -387,14 +431,17 @@ def export_map(export_dir: str | Path, map_name: str, *, maps_dir=None, goal_dis
 def _export_onnx(module: torch.nn.Module, args: tuple, inputs: list[dict], path: Path, props: dict, opset: int) -> None:
     """One plain module -> one ONNX file; ``inputs`` are the manifest's tensors (a "batch" dim is dynamic)."""
     names = [t["name"] for t in inputs]
-    dynamic = {t["name"]: {0: "batch"} for t in inputs if t["shape"][0] == "batch"}
+    dynamic = {t["name"]: {i: d for i, d in enumerate(t["shape"]) if d in ("batch", "regions")} for t in inputs}
+    dynamic = {k: v for k, v in dynamic.items() if v}
+    regions = "regions" in dynamic.get("mask", {}).values()
     buf = io.BytesIO()
     with warnings.catch_warnings():
         # The TorchScript exporter (dynamo=False: the dynamo one needs onnxscript, not installed)
         # warns that it is deprecated and that shapes are traced: both expected here.
         warnings.simplefilter("ignore")
         torch.onnx.export(module, args, buf, dynamo=False, opset_version=opset, input_names=names,
-                          output_names=["logits"], dynamic_axes={**dynamic, "logits": {0: "batch"}})
+                          output_names=["logits"],
+                          dynamic_axes={**dynamic, "logits": {0: "batch", 1: "regions"} if regions else {0: "batch"}})
     model = onnx.load_from_string(buf.getvalue())
     onnx.helper.set_model_props(model, props)
     model.producer_name, model.doc_string = "hmars_rl", f"hmars_rl {props['model']}: see docs/EXPORT.md"
@@ -423,13 +470,18 @@ def export_team(policy, env: EnvConfig, world: World, out_dir: str | Path, *, ma
     spec, folder = policy.spec, Path(out_dir)
     r_max = int(max_regions) if max_regions is not None else world.finest.n_regions
     check_map_fits(world, r_max)
+    graph = policy.cfg.region_arch == "graph"
     manifest = build_manifest(spec, env, policy.cfg.option_timeout, r_max, opset=opset, source=source,
-                              region_draws=policy.cfg.region_draws)
+                              region_draws=policy.cfg.region_draws, region_arch=policy.cfg.region_arch,
+                              region_patch=policy.cfg.region_patch)
     folder.mkdir(parents=True, exist_ok=True)
     g, k, n = spec.global_size, spec.window, TRACE_BATCH
     gen = torch.Generator().manual_seed(0)
     region_args = (torch.rand(n, spec.image_channels, g, g, generator=gen), torch.rand(r_max, g * g, generator=gen),
                    torch.ones(n, r_max))
+    if graph:  # traced at r_max + 1 regions (the axis is dynamic: any count works)
+        region_args = (torch.rand(n, r_max + 1, manifest["sizes"]["token_features"], generator=gen),
+                       torch.rand(r_max + 1, r_max + 1, generator=gen), torch.ones(n, r_max + 1))
     cell_args = (torch.rand(n, spec.window_channels, k, k, generator=gen), torch.ones(n, spec.n_actions))
     models = {}
     for name, m in manifest["models"].items():

@@ -24,7 +24,11 @@ from hmars_rl.policies.cell import CellPolicy
 from hmars_rl.policies.config import PolicyConfig
 from hmars_rl.policies.critic import CentralCritic, pooled_state
 from hmars_rl.policies.region import RegionPolicy, region_pool_matrix
-from hmars_rl.policies.region_graph import GraphCritic, RegionGraphPolicy, adjacency_matrices
+from hmars_rl.policies.region_graph import (
+    GraphCritic,
+    RegionGraphPolicy,
+    adjacency_matrices,
+)
 
 
 @dataclasses.dataclass(frozen=True)

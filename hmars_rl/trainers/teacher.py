@@ -36,7 +36,13 @@ from hmars_rl.envs.factory import build_grid, build_world
 from hmars_rl.envs.view import planner_view
 from hmars_rl.planning import make_planner
 from hmars_rl.policies.config import PolicyConfig
-from hmars_rl.policies.team import TeamController, TeamPolicy, agent_regions, region_mask, region_observer
+from hmars_rl.policies.team import (
+    TeamController,
+    TeamPolicy,
+    agent_regions,
+    region_mask,
+    region_observer,
+)
 
 
 def _teacher_regions(decisions: list[dict], core, here: torch.Tensor) -> torch.Tensor:
@@ -170,6 +176,11 @@ def collect(env_config: EnvConfig, job: TeacherJob) -> dict[str, np.ndarray]:
             parts = list(pool.map(rollout, *zip(*jobs)))
     for share, part in zip(shares, parts):
         part["region_world"] = np.asarray(share)[part["region_world"]]
+    if parts[0]["region_images"].ndim == 3:  # tokens (n, R, F): R is the largest region count of a worker's maps
+        r = max(p["region_images"].shape[1] for p in parts)  # that of all the maps: the workers' shares cover them
+        for part in parts:  # padding regions are all zeros: not valid, masked
+            x = part["region_images"]
+            part["region_images"] = np.pad(x, ((0, 0), (0, r - x.shape[1]), (0, 0)))
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
