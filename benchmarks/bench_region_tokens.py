@@ -11,7 +11,10 @@ size, env-steps/s of:
 - ``step+tokens``: plus the graph team's (:class:`RegionTokens`: the per-region features, which are
   also the critics' state, and every agent's per-region scalars), windows and masks;
 - ``step+tokens_all``: as ``step+tokens`` with every agent's full (R, F) tokens materialised (a
-  controller builds them for the deciding agents only).
+  controller builds them for the deciding agents only);
+- ``step+images`` and ``step+region_tokens``: the region level's part alone, without the cell
+  level's windows and masks (the same in both teams): every agent's images and the image state,
+  or the region features and every agent's scalars.
 
 Median over repeats of the wall time of ``n`` consecutive steps (within episodes: the recomputation
 of a reset environment's token sums, once per episode, is timed apart as ``refresh_ms_per_env``).
@@ -45,6 +48,13 @@ def timed(core: SearchCore, tokens: RegionTokens, actions: torch.Tensor, mode: s
             core.reset(done)
         if mode == "step+observe":
             core.observe()
+        elif mode == "step+images":
+            pooled = core.pooled_maps()
+            core.observe_images(pooled)
+            core.state(pooled)
+        elif mode == "step+region_tokens":
+            tokens.region_features()
+            tokens.agent_scalars(b, a)
         elif mode in ("step+tokens", "step+tokens_all"):
             region = tokens.region_features()
             if mode == "step+tokens":
@@ -62,6 +72,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20, help="observed steps per repeat")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--modes", nargs="+", default=["step", "step+observe", "step+tokens", "step+tokens_all"])
+    ap.add_argument("--patch", type=int, default=8, help="the tokens' patch side P (policy.region_patch)")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
     rows = []
@@ -71,11 +82,12 @@ def main() -> None:
         for bs in args.batch_sizes:
             core = SearchCore(cfg, [world], bs)
             core.reset(seed=0)
-            tokens = RegionTokens(core)
+            tokens = RegionTokens(core, args.patch)
             core.goal_distance_table()  # built once per core, outside the timing
             gen = torch.Generator().manual_seed(0)
             actions = torch.randint(0, core.n_actions, (args.steps, bs, core.A), generator=gen)
-            row = {"map": m, "batch_size": bs, "regions": core.max_regions, "agents": core.A, "steps": args.steps,
+            row = {"map": m, "batch_size": bs, "regions": core.max_regions, "patch": args.patch, "agents": core.A,
+                   "steps": args.steps,
                    "repeats": args.repeats}
             for mode in args.modes:
                 timed(core, tokens, actions[:3], mode)  # warm-up
@@ -89,9 +101,9 @@ def main() -> None:
             tokens.refresh(torch.arange(bs))
             row["refresh_ms_per_env"] = round(1000 * (time.perf_counter() - t0) / bs, 3)
             row["episode_steps"] = cfg.max_steps
-            obs, tok = row.get("step+observe"), row.get("step+tokens")
-            if obs and tok:
-                row["tokens_over_images"] = round(tok["env_steps_per_s"] / obs["env_steps_per_s"], 1)
+            for new, old in (("step+tokens", "step+observe"), ("step+region_tokens", "step+images")):
+                if new in row and old in row:
+                    row[f"{new} / {old}"] = round(row[new]["env_steps_per_s"] / row[old]["env_steps_per_s"], 1)
             rows.append(row)
     out = {"benchmark": "observation throughput, images vs region tokens",
            "machine": {"cpus": torch.get_num_threads(), "torch": torch.__version__,
