@@ -72,9 +72,12 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20, help="observed steps per repeat")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--modes", nargs="+", default=["step", "step+observe", "step+tokens", "step+tokens_all"])
+    ap.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     ap.add_argument("--patch", type=int, default=8, help="the tokens' patch side P (policy.region_patch)")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
     rows = []
     for m in args.maps:
         cfg = bench_config(m, None)
@@ -90,7 +93,7 @@ def main() -> None:
                    "steps": args.steps,
                    "repeats": args.repeats}
             for mode in args.modes:
-                timed(core, tokens, actions[:3], mode)  # warm-up
+                timed(core, tokens, actions[:1], mode)  # warm-up (and the tokens' recomputation after other modes)
                 med = statistics.median(timed(core, tokens, actions, mode) for _ in range(args.repeats))
                 row[mode] = {"env_steps_per_s": round(bs * args.steps / med, 1),
                              "ms_per_batched_step": round(1000 * med / args.steps, 2)}
