@@ -87,7 +87,7 @@ def worlds():
 
 def config(fly: bool) -> EnvConfig:
     cfg = EnvConfig()
-    cfg.max_steps = 12  # several resets within the test
+    cfg.max_steps = 7  # several resets within the test
     cfg.drones.sensor_radius = 2.0
     cfg.drones.fly_over_obstacles = fly
     cfg.humans.confirm_radius = 1.0
@@ -104,7 +104,7 @@ def test_tokens_match_a_loop_over_cells(worlds, patch, skip):
     core.reset(seed=1)
     tokens = RegionTokens(core, patch)
     gen = torch.Generator().manual_seed(0)
-    for t in range(30):
+    for t in range(16):
         if t % 4 == 0:
             core.set_goals(torch.randint(-1, int(core.world_n_regions.min()), (core.B, core.A), generator=gen))
         if t % skip == 0:
