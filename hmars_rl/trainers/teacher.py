@@ -7,7 +7,8 @@ the step is recorded twice:
 - **cell samples** (every step, every agent): the window observed with the *teacher's* goal
   region given to the core (``core.set_goals``), the action mask, the teacher's action;
 - **region samples** (one step in ``region_every``): the agent's ``global`` + ``regional``
-  images (float16), its map, and the teacher's target region (its decision's
+  images (float16; a graph team's region tokens, padded to the largest region count of the
+  training maps), its map, and the teacher's target region (its decision's
   ``target_region``; the region of the target cell in phases 1 and 3). The images are taken
   before the step's goals are written, so their mates' goal channel shows the goals held so far
   (those of whoever drove the step before: the teacher, or in DAgger rounds the learner where it
