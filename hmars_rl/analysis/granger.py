@@ -12,18 +12,38 @@ predict the other's beyond the other's own past? For each window and each direct
    fit that includes x's lags, so the F-test that follows rejects a little more often than its
    nominal ``alpha`` under independence, with AIC's light penalty much more: in 60-sample
    windows of white noise at ``max_lag`` 5 and ``alpha`` 0.05, about 0.064 per direction with
-   BIC and 0.11 with AIC. Hence BIC by default.
+   BIC and 0.11 with AIC: with the plain test (``null='f'``) use BIC. The ``shift`` null (3)
+   puts the selection into the surrogates too, so it holds with either; there AIC's longer
+   orders find a lag-5 follower in 60-sample windows far more often (0.99 of the windows
+   against BIC's 0.93 for a white-noise leader with noise of its own scale). Hence AIC by default.
 2. At that order, on the window less its first ``p`` samples (the sample
    ``statsmodels.tsa.stattools.grangercausalitytests`` uses for both models), the restricted
    model ``y_t ~ const + y lags`` and the full model are fitted by least squares and compared
    with ``F = ((RSS_r - RSS_f) / p) / (RSS_f / (m - 2p - 1))`` on ``(p, m - 2p - 1)`` degrees of
    freedom, ``m = n - p``: statsmodels' ``ssr_ftest``. GC strength is ``ln(RSS_r / RSS_f)``.
-3. Leader of the window: ``'a'`` when only ``a -> b`` is significant (p-value < ``alpha``),
+3. The null (``null``). ``f`` (the plain test): the p-value of that F statistic. In short windows
+   of persistent series it rejects far more often than ``alpha`` under independence (spurious
+   regression; the order picked with x's lags adds to it): 60-sample windows of two
+   independent AR(1) series with phi 0.95 get a leader in about a quarter of the windows.
+   ``shift`` (default): a surrogate test per window. The candidate cause ``x`` is shifted
+   circularly over the whole series by ``S`` offsets, evenly spaced in ``[n, T - n]`` (``T``
+   samples, ``n`` per window): every shift is at least a window, so a window of ``y`` meets a
+   segment of ``x`` from another time, whose coupling with ``y`` is gone while both keep their own
+   autocorrelation, level and spread. Each surrogate pair goes through steps 1-2 unchanged (the
+   lag order chosen again, so the selection's bias is in the null too), and the window's p-value
+   is the rank of its F-test p-value among the valid surrogates'
+   ``(1 + #{p_s <= p}) / (1 + #valid)``. Under independence it rejects at about ``alpha``
+   whatever the persistence; its smallest value is ``1 / (1 + S)``, hence ``S >= 1 / alpha``
+   shifts, which needs ``T >= 2n + 1 / alpha - 1`` samples (:func:`series_samples_needed`). A
+   window with fewer valid surrogates than that (a teammate standing still elsewhere in the
+   series) gets no decision. The offsets are fixed (no random state): the same series always
+   gets the same p-values.
+4. Leader of the window: ``'a'`` when only ``a -> b`` is significant (p-value < ``alpha``),
    ``'b'`` when only ``b -> a`` is, the direction with the larger GC strength when both are,
    and None when neither is (or both are, equally strong). Leadership shares are shares of
    windows; with ``step_s == window_s`` the windows tile the series and this is a share of time.
 
-All windows are solved at once for one lag order at a time: a batched QR decomposition of
+All windows (and, under ``shift``, all of their surrogates) are solved at once for one lag order at a time: a batched QR decomposition of
 ``[design | target]`` gives the full model's RSS as ``R[k, k]^2``, and adding the squares of the
 x-lag rows of the last column gives the restricted model's RSS (the same fit with the x lags
 left out), so one factorisation serves both models. For the order selection the lags are
@@ -61,6 +81,7 @@ from hmars_rl.errors import ConfigError
 from hmars_rl.stats import mean_ci
 
 VelocityMode = Literal["speed", "axis0", "axis1", "as_given"]
+NullMode = Literal["shift", "f"]
 LEADERS = ("a", "b", "none")
 
 # A design column this much shorter than its norm once the earlier columns are projected out
@@ -82,6 +103,11 @@ def min_window_samples(max_lag: int) -> int:
     return 3 * max_lag + 2
 
 
+def min_surrogates(alpha: float) -> int:
+    """Fewest surrogates whose rank p-value ``1 / (1 + S)`` can fall under ``alpha``: ``floor(1 / alpha)``."""
+    return math.floor(1.0 / alpha + 1e-9)
+
+
 @dataclasses.dataclass
 class GrangerConfig:
     """Sliding-window Granger leadership: windows, lag selection, significance, velocity."""
@@ -89,10 +115,14 @@ class GrangerConfig:
     window_s: float = fld(30.0, "sliding-window length, seconds (rounded to whole samples)")
     step_s: float = fld(5.0, "shift between consecutive window starts, seconds (rounded to whole samples)")
     max_lag: int = fld(5, "largest lag order tried, in samples")
-    ic: Literal["aic", "bic"] = fld("bic", "information criterion choosing the lag order (bic: fewer lags in short windows)")
+    ic: Literal["aic", "bic"] = fld("aic", "information criterion choosing the lag order (with null f: bic, "
+                                           "whose fewer lags keep the plain test nearer alpha)")
     alpha: float = fld(0.05, "significance level of each direction's F-test")
     velocity: VelocityMode = fld("speed", "speed: |finite-difference velocity|; axis0/axis1: one signed component; "
                                           "as_given: the inputs are already the series to test")
+    null: NullMode = fld("shift", "shift: each window's F-test ranked against circular shifts of the cause by at "
+                                  "least a window (holds under persistence); f: the F distribution (the plain test)")
+    surrogates: int = fld(199, "shift null: circular shifts per window, at most (fewer when the series is short)")
 
     def validate(self, dt: Optional[float] = None) -> None:
         """Raise ConfigError naming the values that conflict; the window is checked when ``dt`` is given.
@@ -103,6 +133,10 @@ class GrangerConfig:
         check(self.step_s > 0, f"step_s: must be > 0, got {self.step_s!r}")
         check(self.max_lag >= 1, f"max_lag: must be >= 1, got {self.max_lag!r}")
         check(0 < self.alpha < 1, f"alpha: must lie in (0, 1), got {self.alpha!r}")
+        check(self.null in ("shift", "f"), f"null: unknown null {self.null!r} (known: shift, f)")
+        need = min_surrogates(self.alpha)
+        check(self.null == "f" or self.surrogates >= need,
+              f"surrogates ({self.surrogates}) cannot give a p-value under alpha ({self.alpha}): need at least {need}")
         if dt is None:
             return
         check(math.isfinite(dt) and dt > 0, f"dt: must be a positive number of seconds, got {dt!r}")
@@ -120,16 +154,44 @@ class GrangerConfig:
         return int(round(self.step_s / dt))
 
 
+def series_samples_needed(config: GrangerConfig, dt: float) -> int:
+    """Fewest samples of the tested series (velocity: positions less one) the config can test.
+
+    :return: one window under ``null='f'``; under ``shift`` also ``1 / alpha`` shifts of at
+        least a window each, i.e. ``2n + floor(1 / alpha) - 1``.
+    """
+    n = config.window_samples(dt)
+    return n if config.null == "f" else 2 * n + min_surrogates(config.alpha) - 1
+
+
+def shift_offsets(total: int, n: int, surrogates: int) -> np.ndarray:
+    """Circular shifts of the cause for the ``shift`` null: up to ``surrogates`` distinct offsets
+    evenly spaced in ``[n, total - n]``, so that no shifted window overlaps its own time.
+
+    :param total: samples in the series.
+    :param n: samples per window.
+    :param surrogates: shifts wanted.
+    :return: (S,) int offsets, ``S = min(surrogates, total - 2n + 1)`` (empty when ``total < 2n``).
+    """
+    available = total - 2 * n + 1
+    if available <= 0:
+        return np.zeros(0, dtype=int)
+    if available <= surrogates:
+        return np.arange(n, total - n + 1)
+    return np.unique(np.round(np.linspace(n, total - n, surrogates)).astype(int))
+
+
 @dataclasses.dataclass
 class DirectionStats:
     """One direction ``x -> y`` in every window; NaN statistics where the window is degenerate."""
 
     lag: np.ndarray  # (W,) int: chosen lag order, also the F-test's numerator degrees of freedom
     f: np.ndarray  # (W,) F statistic (statsmodels' ssr_ftest)
-    p_value: np.ndarray  # (W,)
+    p_value: np.ndarray  # (W,) p-value under the config's null: the one the leader is decided on
     strength: np.ndarray  # (W,) ln(RSS_restricted / RSS_full)
     df_denom: np.ndarray  # (W,) int: residual degrees of freedom of the full model
-    valid: np.ndarray  # (W,) bool: False for a degenerate window
+    valid: np.ndarray  # (W,) bool: False for a degenerate window (or, under shift, one without enough surrogates)
+    f_p_value: Optional[np.ndarray] = None  # (W,) the F-test's p-value; p_value is the decision's (the null's)
 
     def significant(self, alpha: float) -> np.ndarray:
         """(W,) bool: the window's test rejects "x does not Granger-cause y" at ``alpha``."""
@@ -293,7 +355,51 @@ def granger_direction(y: np.ndarray, x: np.ndarray, max_lag: int, ic: str = "bic
             strength[sel] = np.where(ok, np.log(rss_r / rss_f), np.nan)
         valid[sel] = ok
     p_value = np.where(valid, stats.f.sf(f, lag, df_denom), np.nan)
-    return DirectionStats(lag, f, p_value, strength, df_denom, valid)
+    return DirectionStats(lag, f, p_value, strength, df_denom, valid, p_value)
+
+
+def _constant_rows(*windows: np.ndarray) -> np.ndarray:
+    return np.any([np.ptp(w, axis=-1) == 0 for w in windows], axis=0)
+
+
+def shift_null(observed: DirectionStats, y: np.ndarray, x: np.ndarray, starts: np.ndarray, n: int,
+               config: GrangerConfig) -> DirectionStats:
+    """``observed`` (x -> y) with its p-values ranked against circular shifts of ``x`` (module docstring, 3).
+
+    :param observed: the F-test of every window of ``y`` on the same windows of ``x``.
+    :param y: (T,) the predicted series.
+    :param x: (T,) the candidate cause, shifted by :func:`shift_offsets`.
+    :param starts: (W,) first sample of every window.
+    :param n: samples per window.
+    :param config: ``max_lag``, ``ic``, ``surrogates``, ``alpha`` (the fewest valid surrogates).
+    :return: the same statistics with ``p_value`` the surrogate rank p-value, ``f_p_value`` the
+        F-test's; windows with fewer than ``1 / alpha`` valid surrogates invalid.
+    """
+    shifts = shift_offsets(len(x), n, config.surrogates)
+    if len(shifts) < min_surrogates(config.alpha):
+        need = 2 * n + min_surrogates(config.alpha) - 1
+        raise ValueError(f"the shift null needs at least {need} samples ({min_surrogates(config.alpha)} shifts of "
+                         f"at least a window of {n}), got {len(x)}")
+    span = starts[:, None] + np.arange(n)  # (W, n)
+    wy = y[span]
+    # Surrogates in blocks of shifts: the designs stay within a few times the QR chunk.
+    per_block = max(1, (8 * _CHUNK_ELEMENTS) // (len(starts) * n * (2 * config.max_lag + 2)))
+    below = np.zeros(len(starts), dtype=int)
+    counted = np.zeros(len(starts), dtype=int)
+    p_obs = np.nan_to_num(observed.f_p_value, nan=np.inf)
+    for lo in range(0, len(shifts), per_block):
+        sh = shifts[lo:lo + per_block]
+        wx = x[(span[None] + sh[:, None, None]) % len(x)]  # (s, W, n)
+        wyy = np.broadcast_to(wy, wx.shape)
+        flat_y, flat_x = wyy.reshape(-1, n), wx.reshape(-1, n)
+        sur = granger_direction(flat_y, flat_x, config.max_lag, config.ic, skip=_constant_rows(flat_y, flat_x))
+        ok = sur.valid.reshape(len(sh), -1)
+        p_sur = sur.p_value.reshape(len(sh), -1)
+        below += np.sum(ok & (p_sur <= p_obs), axis=0)
+        counted += ok.sum(axis=0)
+    valid = observed.valid & (counted >= min_surrogates(config.alpha))
+    p_value = np.where(valid, (1.0 + below) / (1.0 + counted), np.nan)
+    return dataclasses.replace(observed, p_value=p_value, valid=valid)
 
 
 def leader_labels(a_to_b: DirectionStats, b_to_a: DirectionStats, alpha: float) -> list[Optional[str]]:
@@ -338,12 +444,20 @@ def granger_leadership(traj_a: np.ndarray, traj_b: np.ndarray, dt: float,
     if len(va) < n:
         raise ValueError(f"trajectories give {len(va)} samples of {config.velocity}, fewer than one window "
                          f"(window_s {config.window_s} s = {n} samples at dt {dt} s)")
+    if config.null == "shift" and len(va) < series_samples_needed(config, dt):
+        raise ValueError(f"trajectories give {len(va)} samples of {config.velocity}, fewer than the shift null needs "
+                         f"({series_samples_needed(config, dt)}: two windows of {n} and {min_surrogates(config.alpha) - 1} "
+                         f"more for 1 / alpha shifts); use a longer series or null 'f'")
     wa = np.lib.stride_tricks.sliding_window_view(va, n)[::step]
     wb = np.lib.stride_tricks.sliding_window_view(vb, n)[::step]
-    constant = (np.ptp(wa, axis=1) == 0) | (np.ptp(wb, axis=1) == 0)
+    constant = _constant_rows(wa, wb)
     # Constant windows are skipped explicitly rather than left to the rank test to catch.
     a_to_b = granger_direction(wb, wa, config.max_lag, config.ic, skip=constant)
     b_to_a = granger_direction(wa, wb, config.max_lag, config.ic, skip=constant)
+    if config.null == "shift":
+        starts = np.arange(len(wa)) * step
+        a_to_b = shift_null(a_to_b, vb, va, starts, n, config)
+        b_to_a = shift_null(b_to_a, va, vb, starts, n, config)
     start = np.arange(len(wa)) * step * dt
     return GrangerResult(start, start + n * dt, a_to_b, b_to_a, leader_labels(a_to_b, b_to_a, config.alpha), constant)
 

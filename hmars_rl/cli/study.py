@@ -47,6 +47,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--window-s", type=positive_float, default=None, help="Granger window, seconds (a whole number of steps)")
     p.add_argument("--window-step-s", type=positive_float, default=None, help="Granger window shift, seconds")
     p.add_argument("--max-lag", type=positive_int, default=None, help="Granger largest lag, steps")
+    p.add_argument("--null", default=None, help="Granger null: shift (circular-shift surrogates, default) or f (plain F-test)")
+    p.add_argument("--surrogates", type=positive_int, default=None, help="Granger shift null: shifts per window")
     p.add_argument("--test", default=None, help="paired test: wilcoxon or t")
     p.add_argument("--study", default=None, metavar="YAML", help="a study config file (docs/STUDY.md)")
     p.add_argument("--report", default=None, metavar="JSON",
@@ -79,7 +81,8 @@ def study_config(args: argparse.Namespace, cfg):
     if args.balance is not None:
         changes["switching"] = dataclasses.replace(study.switching, balance=args.balance)
     granger = {k: v for k, v in (("window_s", args.window_s), ("step_s", args.window_step_s),
-                                 ("max_lag", args.max_lag)) if v is not None}
+                                 ("max_lag", args.max_lag), ("null", args.null), ("surrogates", args.surrogates))
+               if v is not None}
     if granger:
         changes["granger"] = dataclasses.replace(study.granger, **granger)
     return dataclasses.replace(study, **changes)

@@ -19,7 +19,7 @@ times). Every round has its own seed, hence a new mine layout, start cell and se
 Measured per round (:func:`run_round`): mines confirmed and defused within the round's
 ``steps`` (the time window); Granger leadership of participant vs confederate in sliding
 windows (:func:`~hmars_rl.analysis.granger.granger_leadership`, sample period the guidance's
-``step_seconds``), each window labelled *with heatmap* when the participant held the heatmap in
+``step_seconds``; decided against circular-shift surrogates, ``granger.null``), each window labelled *with heatmap* when the participant held the heatmap in
 more than ``heatmap_window_share`` of its steps; leadership shares and balance; heatmap
 switches; the visual load of the heatmaps shown (:func:`~hmars_rl.guidance.heatmap.visual_load`)
 as the workload proxy; Hoffman's fluency metrics (drones vs humans,
@@ -47,7 +47,11 @@ from typing import Literal, Optional, Sequence
 import numpy as np
 
 from hmars_rl.analysis.fluency import fluency_metrics
-from hmars_rl.analysis.granger import GrangerConfig, granger_leadership
+from hmars_rl.analysis.granger import (
+    GrangerConfig,
+    granger_leadership,
+    series_samples_needed,
+)
 from hmars_rl.config import check, fld, to_dict
 from hmars_rl.errors import ConfigError
 from hmars_rl.evaluation.bench_planners import make_bench_world
@@ -72,8 +76,10 @@ SIMULATION_LABEL = "SIMULATION: simulated teammates with model parameters, not h
 
 
 def _study_granger() -> GrangerConfig:
-    # 30 samples a window at 2 s a step, 10 between starts; lags up to 3 steps (6 s).
-    return GrangerConfig(window_s=60.0, step_s=20.0, max_lag=3, ic="bic", alpha=0.05, velocity="axis0")
+    # 30 samples a window at 2 s a step, 10 between starts; lags up to 3 steps (6 s). 99 shifts
+    # resolve p to 0.01, under the Bonferroni level alpha / 2 of the two velocity components.
+    return GrangerConfig(window_s=60.0, step_s=20.0, max_lag=3, ic="aic", alpha=0.05, velocity="axis0",
+                         null="shift", surrogates=99)
 
 
 def _check_range(values: Sequence[float], name: str, lo: float, hi: float = math.inf) -> None:
@@ -247,11 +253,11 @@ def combined_leaders(results: Sequence, alpha: float) -> list[Optional[str]]:
 def leadership(traj_p: np.ndarray, traj_c: np.ndarray, dt: float, study: StudyConfig) -> dict:
     """Granger leadership of participant (a) vs confederate (b): window starts and leaders.
 
-    :return: ``{'start_s', 'end_s', 'leader'}`` lists; no windows when the round is shorter than one.
+    :return: ``{'start_s', 'end_s', 'leader'}`` lists; no windows when the round is shorter than
+        the null needs (one window under ``f``; two and ``1 / alpha`` shifts under ``shift``).
     """
-
     g = study.granger
-    if len(traj_p) - 1 < g.window_samples(dt):
+    if len(traj_p) - 1 < series_samples_needed(g, dt):
         return {"start_s": [], "end_s": [], "leader": []}
     if study.axes:
         runs = [granger_leadership(traj_p, traj_c, dt, dataclasses.replace(g, velocity=v)) for v in ("axis0", "axis1")]
@@ -273,11 +279,21 @@ def _window_shares(mask: np.ndarray, dt: float, starts_s: Sequence[float], n: in
     return out
 
 
-def _led_so_far(pos: list, dt: float, study: StudyConfig) -> dict[str, int]:
-    """Windows each teammate led in the trajectories so far (condition 3 steered by Granger)."""
-    arr = np.asarray(pos)
-    lead = leadership(arr[:, 0], arr[:, 1], dt, study)["leader"]
-    return {PARTICIPANT: lead.count("participant"), CONFEDERATE: lead.count("confederate")}
+def _led_so_far(pos: list, dt: float, study: StudyConfig, cache: dict) -> dict[str, int]:
+    """Windows each teammate led in the trajectories so far (condition 3 steered by Granger).
+
+    Measured afresh only once another window has completed (``cache`` keeps the last count by
+    the number of windows): under the shift null every window's p-value depends on the whole
+    series, and the switcher asks at every candidate moment.
+    """
+    g = study.granger
+    windows = max(0, (len(pos) - 1 - g.window_samples(dt)) // g.step_samples(dt) + 1)
+    if cache.get("windows") != windows:
+        arr = np.asarray(pos)
+        lead = leadership(arr[:, 0], arr[:, 1], dt, study)["leader"]
+        cache.update(windows=windows, led={PARTICIPANT: lead.count("participant"),
+                                           CONFEDERATE: lead.count("confederate")})
+    return cache["led"]
 
 
 def productive_activity(positions: np.ndarray, actions: np.ndarray, progressed: np.ndarray,
@@ -333,6 +349,7 @@ def run_round(spec: RoundSpec, world, env_config, guidance_config, study: StudyC
     actions: list[np.ndarray] = []  # (A,) executed, per step
     progressed: list[bool] = []  # per step: a mine's defusing advanced
     state = {"defused": 0, "last_defusal": None, "progress": core.mine_progress[0].clone()}
+    led_cache: dict = {}
 
     def after_step() -> None:  # what the simulator did in the step just taken
         actions.append(core.last_action[0].numpy().copy())
@@ -351,7 +368,7 @@ def run_round(spec: RoundSpec, world, env_config, guidance_config, study: StudyC
         if switcher is not None:
             since = None if state["last_defusal"] is None else (t - state["last_defusal"]) * dt
             moment = Moment(since, {n: decisions[n].phase == 2 for n in (PARTICIPANT, CONFEDERATE)})
-            led = (lambda: _led_so_far([x[[ip, ic]] for x in pos], dt, study)) \
+            led = (lambda: _led_so_far([x[[ip, ic]] for x in pos], dt, study, led_cache)) \
                 if study.switching.balance == "granger" else None
             apply_holder(team, switcher.step(t, moment, led), (PARTICIPANT, CONFEDERATE))
         guide(view, decisions)
@@ -470,6 +487,7 @@ def describe_parameters(study: StudyConfig, env_config, guidance_config) -> list
         f"switching: min_dwell_s {s.min_dwell_s:g}, after_defuse_s {s.after_defuse_s:g}, transit {s.transit}, "
         f"balance {s.balance}, first {s.first}" + (f", max_dwell_s {s.max_dwell_s:g}" if s.max_dwell_s else ""),
         f"granger: window {g.window_s:g} s, step {g.step_s:g} s, max_lag {g.max_lag}, {g.ic}, alpha {g.alpha:g}, "
+        + (f"null shift ({g.surrogates} circular shifts), " if g.null == "shift" else "null f (plain F-test), ")
         + ("both velocity components (Bonferroni)" if study.axes else f"velocity {g.velocity}"),
         f"team: {env_config.drones.count} drones + {env_config.humans.count} humans, defuse {env_config.defuse.mode} "
         f"(radius {env_config.defuse.radius:g}, {env_config.defuse.steps} steps), {env_config.targets.n_targets} mines "
