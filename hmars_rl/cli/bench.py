@@ -15,7 +15,7 @@ DEFAULT_ENV_MAPS = ["procedural64", "Boston_0_256"]
 
 
 def run(args: argparse.Namespace) -> int:
-    check_outputs(args, files=("json", "plot"))
+    check_outputs(args, files=("json", "plot", "episodes"))
     for name in args.planners or ():
         planner_class(name)  # an unknown one is refused before the others have run
     if args.threads is not None:
@@ -36,7 +36,8 @@ def run(args: argparse.Namespace) -> int:
         maps = args.maps if args.maps != DEFAULT_ENV_MAPS else list(TASK_MAPS)
         planners = args.planners or list(TASK_PLANNERS)
         result = run_task_benchmark(maps=maps, planners=planners, seeds=args.seeds, steps=args.steps, maps_dir=args.maps_dir,
-                                    planner_budget_s=args.planner_budget_s, workers=args.workers, progress=not args.quiet)
+                                    planner_budget_s=args.planner_budget_s, workers=args.workers, progress=not args.quiet,
+                                    episodes=args.episodes)
     else:  # argparse restricts the choices
         raise HmarsError(f"unknown benchmark {args.what!r}")
     write_json(args.json, result)
@@ -62,6 +63,8 @@ def add_parser(sub) -> None:
     p.add_argument("--repeats", type=positive_int, default=5, help="repeats (the median is reported)")
     p.add_argument("--threads", type=positive_int, default=None, help="torch intra-op threads (default: torch's choice)")
     p.add_argument("--workers", type=positive_int, default=2, help="task: worker processes")
+    p.add_argument("--episodes", default=None, metavar="JSONL",
+                   help="task: resume from and append to this file, one episode a line (a rerun skips what it holds)")
     p.add_argument("--quiet", action="store_true")
     add_common(p)
     p.set_defaults(func=run)
