@@ -21,6 +21,7 @@ from hmars_rl.cli.common import (
     nonneg_float,
     nonneg_int,
     positive_int,
+    print_summary,
     probability,
     write_json,
 )
@@ -30,6 +31,7 @@ from hmars_rl.errors import ConfigError
 from hmars_rl.guidance.compare import comparison_markdown, plot_comparison, run_guidance_comparison
 from hmars_rl.guidance.config import GuidanceConfig, StreamConfig, check_heatmap_type, check_modality
 from hmars_rl.guidance.frames import save_gif, save_mp4
+from hmars_rl.guidance.video import four_types_video
 from hmars_rl.guidance.message import message_schema
 from hmars_rl.guidance.minimap import for_gif, pmf_scale, stream_frame
 from hmars_rl.guidance.render import render_belief_from_view
@@ -61,7 +63,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--zoom", choices=["auto", "map"], default="auto",
                    help="auto: zoom on the human for the limited-horizon heatmap; map: always the whole map")
     p.add_argument("--no-frames", action="store_true", help="no minimaps (messages and summary only)")
-    p.add_argument("--mp4", action="store_true", help="also write MP4s (needs ffmpeg on PATH)")
+    p.add_argument("--mp4", action="store_true", help="also write MP4s (ffmpeg of the imageio-ffmpeg wheel, or on PATH)")
+    p.add_argument("--four-types", action="store_true",
+                   help="one episode's video (OUT/four_types.mp4, GIF without ffmpeg): the human's minimap under the "
+                        "four descriptive types side by side, arrows, time bar, legend")
     p.add_argument("--validate", action="store_true", help="check every message against the schema (slow)")
     p.add_argument("--fig2-step", type=nonneg_int, default=None, help="step whose belief Fig. 2 shows (default: mid-episode)")
     p.add_argument("--compare", action="store_true", help="the comparison of the four descriptive types (paper 4.2)")
@@ -134,6 +139,14 @@ def run(args: argparse.Namespace) -> int:
     gcfg = guidance_config(args, cfg)
     if args.compare:
         return _compare(args, cfg, gcfg, write_json)
+    if args.four_types:
+        params = {"checkpoint": args.checkpoint} if args.planner == "learned" else {}
+        video = four_types_video(cfg.env, gcfg, Path(args.out) / "four_types", planner=args.planner,
+                                 planner_params=params, steps=args.steps, compliance=args.compliance, px=args.px,
+                                 zoom=args.zoom, frame_every=args.frame_every)
+        print_summary({k: video[k] for k in ("path", "format", "frames", "steps", "seed", "human", "defused")})
+        write_json(args.json, video)
+        return 0
     summary = run_guided_episode(args, cfg, gcfg)
     for k in ("map", "planner", "seed", "steps", "confirmed", "defused"):
         print(f"{k:<20} {summary[k]}")

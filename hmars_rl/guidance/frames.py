@@ -8,6 +8,8 @@ confirmed mines as red crosses and defused ones as green plus signs. Colours fol
 
 from __future__ import annotations
 
+import shutil
+import subprocess
 from pathlib import Path
 from typing import Mapping, Optional, Sequence
 
@@ -18,6 +20,11 @@ from hmars_rl.envs.view import PlannerView
 from hmars_rl.errors import HmarsError
 from hmars_rl.guidance.render import BELIEF_OBSTACLE_RGB
 from hmars_rl.planning.base import Decision
+
+try:  # the video extra: a wheel that ships its own ffmpeg binary
+    import imageio_ffmpeg
+except ImportError:  # pragma: no cover - depends on the install
+    imageio_ffmpeg = None
 
 _DRONE = (230, 60, 230)
 _HUMAN = (255, 140, 20)
@@ -81,20 +88,29 @@ def save_gif(frames: Sequence[Image.Image], path: str | Path, *, ms_per_frame: i
     return path
 
 
+def ffmpeg_exe() -> Optional[str]:
+    """The ffmpeg program: the ``imageio-ffmpeg`` wheel's own (``pip install hmars-rl[video]``),
+    else one on PATH; None when there is neither."""
+    if imageio_ffmpeg is not None:
+        try:
+            return imageio_ffmpeg.get_ffmpeg_exe()
+        except RuntimeError:  # the wheel without a binary for this platform
+            pass
+    return shutil.which("ffmpeg")
+
+
 def save_mp4(frames: Sequence[Image.Image], path: str | Path, *, fps: float = 8.0) -> Path:
-    """Write frames as an H.264 MP4 through the ``ffmpeg`` program (must be on PATH).
+    """Write frames as an H.264 MP4 through ffmpeg (:func:`ffmpeg_exe`).
 
     Frame sizes are padded to even numbers (H.264 needs them). Raises
     :class:`~hmars_rl.errors.HmarsError` when ffmpeg is missing or fails.
     """
-    import shutil
-    import subprocess
-
     if not frames:
         raise ValueError("no frames to write")
-    exe = shutil.which("ffmpeg")
+    exe = ffmpeg_exe()
     if exe is None:
-        raise HmarsError(f"{path}: writing MP4 needs the ffmpeg program on PATH (GIFs need nothing)")
+        raise HmarsError(f"{path}: writing MP4 needs ffmpeg: pip install imageio-ffmpeg, or ffmpeg on PATH "
+                         "(GIFs need nothing)")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     w, h = frames[0].size

@@ -311,3 +311,85 @@ def for_gif(frame: Image.Image) -> Image.Image:
     """``frame`` on :func:`_palette_image`'s fixed palette, without dithering: an adaptive GIF
     palette per frame would shift the orange human towards the viridis yellow and flicker."""
     return frame.convert("RGB").quantize(palette=_palette_image(), dither=Image.Dither.NONE)
+
+
+def legend_strip(width: int, font_size: int = 14) -> Image.Image:
+    """A strip naming what the frames draw: the human, a teammate, a drone, confirmed and
+    defused mines, the shown path with its arrow and target ring, in the frames' own shapes."""
+    fs = font_size
+    h = 2 * fs + 8
+    out = Image.new("RGB", (width, h), _BAR_BG)
+    draw = ImageDraw.Draw(out)
+    font = _font(fs)
+    y, r = h / 2, fs * 0.45
+    x = 8.0
+
+    def label(text: str) -> None:
+        nonlocal x
+        draw.text((x, y - fs / 2 - 1), text, fill=_WHITE, font=font)
+        x += draw.textlength(text, font=font) + 16
+
+    draw.ellipse([x - r * 1.3, y - r * 1.3, x + r * 1.3, y + r * 1.3], fill=_WHITE)
+    draw.ellipse([x - r, y - r, x + r, y + r], fill=_HUMAN, outline=_BLACK)
+    x += r + 6
+    label("this human")
+    draw.ellipse([x - r * 0.8, y - r * 0.8, x + r * 0.8, y + r * 0.8], fill=_HUMAN, outline=_BLACK)
+    x += r + 4
+    label("teammate")
+    draw.polygon([(x, y - r * 1.2), (x - r, y + r * 0.8), (x + r, y + r * 0.8)], fill=_DRONE, outline=_BLACK)
+    x += r + 4
+    label("drone")
+    _cross(draw, x, y, r, _MINE, max(2, fs / 6), plus=False)
+    x += r + 4
+    label("confirmed mine")
+    _cross(draw, x, y, r, _DEFUSED, max(2, fs / 6), plus=True)
+    x += r + 4
+    label("defused")
+    draw.line([(x, y), (x + 3 * r, y)], fill=_INK, width=max(3, fs // 4))
+    draw.line([(x, y), (x + 3 * r, y)], fill=_WHITE, width=max(2, fs // 8))
+    draw.ellipse([x + 3 * r - r * 0.8, y - r * 0.8, x + 3 * r + r * 0.8, y + r * 0.8], outline=_WHITE, width=2)
+    x += 4 * r + 4
+    label("path to the target (ring); the arrow at the human: the way to go")
+    return out
+
+
+def time_bar(width: int, t: int, steps: int, step_seconds: float, font_size: int = 14) -> Image.Image:
+    """A strip with the episode's elapsed share as a bar and the step and time as text."""
+    fs = font_size
+    h = fs + 12
+    out = Image.new("RGB", (width, h), _BAR_BG)
+    draw = ImageDraw.Draw(out)
+    font = _font(fs)
+    text = f"step {t} / {steps}   {t * step_seconds:.0f} s of {steps * step_seconds:.0f} s"
+    x0 = int(draw.textlength(text, font=font)) + 16
+    draw.text((6, 5), text, fill=_WHITE, font=font)
+    x1, y0, y1 = width - 8, 5, h - 5
+    draw.rectangle([x0, y0, x1, y1], outline=(200, 200, 200))
+    share = min(1.0, max(0.0, t / steps)) if steps > 0 else 0.0
+    if share > 0:
+        draw.rectangle([x0 + 1, y0 + 1, x0 + 1 + int(share * (x1 - x0 - 2)), y1 - 1], fill=(255, 170, 60))
+    return out
+
+
+def side_by_side(panels: list[Image.Image], t: int, steps: int, step_seconds: float,
+                 title: str | None = None) -> Image.Image:
+    """The panels (e.g. one per descriptive type, same step) in a row, each padded to the tallest,
+    above a time bar and the legend; a title strip on top when given."""
+    if not panels:
+        raise ValueError("side_by_side: no panels")
+    gap = 6
+    width = sum(p.width for p in panels) + gap * (len(panels) + 1)
+    tallest = max(p.height for p in panels)
+    fs = max(12, min(18, width // 90))
+    head = fs + 10 if title else 0
+    bar, legend = time_bar(width, t, steps, step_seconds, fs), legend_strip(width, fs)
+    out = Image.new("RGB", (width, head + tallest + gap + bar.height + legend.height), _BAR_BG)
+    if title:
+        ImageDraw.Draw(out).text((gap, 5), title, fill=_WHITE, font=_font(fs))
+    x = gap
+    for p in panels:
+        out.paste(p, (x, head))
+        x += p.width + gap
+    out.paste(bar, (0, head + tallest + gap))
+    out.paste(legend, (0, head + tallest + gap + bar.height))
+    return out
