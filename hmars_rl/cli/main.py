@@ -10,11 +10,22 @@ import argparse
 import sys
 from typing import Optional, Sequence
 
-from hmars_rl.cli import bench, demo, eval, export, guide, run, study, train, world
+from hmars_rl.cli import (
+    bench,
+    demo,
+    eval,
+    export,
+    guide,
+    maps,
+    run,
+    study,
+    train,
+    world,
+)
 from hmars_rl.cli.common import Parser
 from hmars_rl.errors import HmarsError
 
-VERBS = (world, demo, run, bench, train, eval, export, guide, study)
+VERBS = (world, maps, demo, run, bench, train, eval, export, guide, study)
 
 
 def build_parser() -> argparse.ArgumentParser:
