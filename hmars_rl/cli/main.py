@@ -16,6 +16,7 @@ from hmars_rl.cli import (
     eval,
     export,
     guide,
+    maps,
     run,
     serve,
     study,
@@ -25,7 +26,7 @@ from hmars_rl.cli import (
 from hmars_rl.cli.common import Parser
 from hmars_rl.errors import HmarsError
 
-VERBS = (world, demo, run, bench, train, eval, export, guide, study, serve)
+VERBS = (world, maps, demo, run, bench, train, eval, export, guide, study, serve)
 
 
 def build_parser() -> argparse.ArgumentParser:
