@@ -1,6 +1,6 @@
 """The bad-input sweep (issue 32): `python benchmarks/bad_inputs.py --json results/bad_inputs.json`.
 
-Runs ~150 bad inputs across the nine verbs of ``hmars``, each through the CLI in its own
+Runs ~150 bad inputs across the verbs of ``hmars``, each through the CLI in its own
 subprocess with a timeout, and sorts the outcomes:
 
 * ``clear``: exit 2 with a one-line ``hmars: error: ...`` (or argparse's usage error) and no
@@ -59,6 +59,7 @@ def fixtures(tmp: Path) -> dict[str, str]:
     put("dupkey.yaml", "env:\n  max_steps: 100\n  max_steps: 200\n")
     put("lr_inf.yaml", "train:\n  ppo:\n    lr: .inf\n")
     put("lr_nan.yaml", "train:\n  ppo:\n    lr: .nan\n")
+    put("graph_augment.yaml", "train:\n  policy:\n    region_arch: graph\n  teacher:\n    augment_regions: true\n")
     put("defuse_nan.yaml", "env:\n  reward:\n    defuse: .nan\n")
     put("penalty_huge.yaml", "env:\n  reward:\n    time_penalty: -1.0e+308\n")
     put("confirm_inf.yaml", "env:\n  reward:\n    confirm: -.inf\n")
@@ -190,7 +191,10 @@ def cases(f: dict[str, str]) -> list[tuple[str, list[str], str]]:
           ("train --collectors 0", ["train", "--collectors", "0", "--quiet", "--name", "t"], E),
           ("train --json unwritable", ["train", "--json", f"{B}/t.json", "--quiet", "--name", "t"], E),
           ("train --json a folder", ["train", "--json", D, "--quiet", "--name", "t"], E),
-          ("train --maps-dir missing", ["train", "--maps-dir", "no_such_dir", "--quiet", "--name", "t"], E)]
+          ("train --maps-dir missing", ["train", "--maps-dir", "no_such_dir", "--quiet", "--name", "t"], E),
+          ("train --device cuda without one", ["train", "--device", "cuda", "--quiet", "--name", "t"], E),
+          ("train --device nosuch", ["train", "--device", "tpu", "--quiet", "--name", "t"], E),
+          ("train graph with augmented regions", ["train", "--config", f["graph_augment"], "--quiet", "--name", "t"], E)]
     # eval
     ev = ["eval", CKPT, "--quiet"]
     c += [("eval --episodes 0", [*ev, "--episodes", "0"], E),
@@ -278,6 +282,23 @@ def cases(f: dict[str, str]) -> list[tuple[str, list[str], str]]:
           ("study --study dyads 0", [*st, "--study", f["study_dyads0"]], E),
           ("study --maps-dir missing", [*st, "--maps-dir", "no_such_dir", "--dyads", "1"], E),
           ("study config lr_inf", [*st, "--config", f["lr_inf"], "--dyads", "1"], E)]
+    # serve: only inputs that must stop it before it listens (a good one serves until stopped)
+    sv = ["serve", "--log-dir", "sv"]
+    c += [("serve --port -1", [*sv, "--port", "-1"], E),
+          ("serve --port 70000", [*sv, "--port", "70000"], E),
+          ("serve --port abc", [*sv, "--port", "abc"], E),
+          ("serve --workers 0", [*sv, "--workers", "0"], E),
+          ("serve --max-sessions 0", [*sv, "--max-sessions", "0"], E),
+          ("serve --torch-threads 0", [*sv, "--torch-threads", "0"], E),
+          ("serve --token-env unset", [*sv, "--token-env"], E),
+          ("serve --log-dir a file", ["serve", "--log-dir", A], E),
+          ("serve --log-dir under a file", ["serve", "--log-dir", under], E),
+          ("serve --schemas a file", ["serve", "--schemas", A], E),
+          ("serve --analyse missing", ["serve", "--analyse", "nope.jsonl"], E),
+          ("serve --analyse binary", ["serve", "--analyse", f["binary"]], E),
+          ("serve --analyse not a log", ["serve", "--analyse", f["report_list"]], E),
+          ("serve --host unknown", [*sv, "--host", "no.such.host.invalid", "--port", "0"], E),
+          ("serve config lr_inf", [*sv, "--config", f["lr_inf"]], E)]
     return c
 
 

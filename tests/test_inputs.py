@@ -45,6 +45,12 @@ def test_config_numbers_are_finite_and_in_range(tmp_path, capsys, text, needle):
     assert needle in error_line(capsys, ["world", "--config", yaml_file(tmp_path, text)])
 
 
+def test_a_graph_team_with_augmented_region_images_is_refused_before_any_work(tmp_path, capsys):
+    text = "train:\n  policy:\n    region_arch: graph\n  teacher:\n    augment_regions: true\n"
+    line = error_line(capsys, ["train", "--config", yaml_file(tmp_path, text), "--quiet", "--name", "g"])
+    assert "teacher.augment_regions: true needs policy.region_arch cnn" in line and "got region_arch graph" in line
+
+
 def test_contradictions_name_both_values(tmp_path, capsys):
     line = error_line(capsys, ["world", "--config", yaml_file(tmp_path, "env:\n  max_steps: 100\n  max_steps: 200\n")])
     assert "key 'max_steps' given twice: '100' (line 2) and '200' (line 3)" in line

@@ -150,6 +150,9 @@ class TrainConfig:
               f"checkpoint_every, keep_checkpoints: must be >= 1, got {self.checkpoint_every}, {self.keep_checkpoints}")
         check(self.ppo.envs % self.collector.num_collectors == 0,
               f"ppo.envs {self.ppo.envs} must be a multiple of collector.num_collectors {self.collector.num_collectors}")
+        check(self.policy.region_arch != "graph" or not self.teacher.augment_regions,
+              "teacher.augment_regions: true needs policy.region_arch cnn (the image symmetries are the cnn "
+              "region policy's; the graph policy's tokens have none), got region_arch graph")
         check(bool(self.name) and not {"/", "\\"} & set(self.name) and self.name not in (".", ".."),
               f"name: a run name is a plain folder name such as 'long_seed0' (no '/', not '.' or '..'), got {self.name!r}")
 

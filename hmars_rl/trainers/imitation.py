@@ -22,7 +22,6 @@ import numpy as np
 import torch
 
 from hmars_rl.envs.config import EnvConfig
-from hmars_rl.errors import ConfigError
 from hmars_rl.policies.team import TeamPolicy
 from hmars_rl.trainers import bc, teacher
 from hmars_rl.trainers.config import TeacherConfig, TrainConfig
@@ -63,9 +62,6 @@ class Imitation:
 
     def _settings(self, stage: int, rounds_held: int) -> bc.CloneSettings:
         tc, seed = self.cfg.teacher, self.cfg.seed + stage
-        if self.cfg.policy.region_arch == "graph" and tc.augment_regions:
-            raise ConfigError("train.teacher.augment_regions: the image symmetries are the cnn region policy's; "
-                              "the graph policy's tokens have none (set it false, or policy.region_arch: cnn)")
         epochs = tc.bc_epochs if stage == 0 else tc.dagger_epochs
         fraction = 1.0 / rounds_held if stage > 0 and tc.dagger_epoch_size == "round" else 1.0
         return bc.CloneSettings(epochs, tc.batch_size, tc.lr, seed, epochs_before(tc, stage), fraction,
