@@ -159,3 +159,14 @@ def test_sizes_are_refused_before_allocation(tmp_path, capsys, monkeypatch):
     assert "4096 simulator(s) on 1 64x64 map(s) would need about 1.0 GB of memory, above the limit of 0.5 GB" in line
     monkeypatch.setenv(ENV_VAR, "lots")
     assert f"{ENV_VAR}: expected a positive number of GB, got 'lots'" in error_line(capsys, ["world"])
+
+
+@pytest.mark.parametrize("content,needle", [
+    (b"\x00\x01" + bytes(range(128, 256)), "not a session log (byte 0x80 at offset"),
+    (b'{"kind": "nope"}\n', "line 1 is not a session log entry"),
+    (b"not json\n", "line 1 is not JSON"),
+])
+def test_serve_analyse_refuses_what_is_not_a_session_log(tmp_path, capsys, content, needle):
+    log = tmp_path / "s.jsonl"
+    log.write_bytes(content)
+    assert needle in error_line(capsys, ["serve", "--analyse", str(log)])

@@ -57,7 +57,11 @@ class SessionLog:
 
 def read_log(path: str | Path) -> Iterator[dict]:
     """The complete lines of a log; a last line cut short by a crash is left out (see the module)."""
-    lines = Path(path).read_text(encoding="utf-8").split("\n")
+    try:
+        lines = Path(path).read_text(encoding="utf-8").split("\n")
+    except UnicodeDecodeError as exc:
+        raise ReplayError(f"{path}: not a session log (byte {exc.object[exc.start]:#04x} at offset {exc.start} "
+                          "is not UTF-8 text)") from None
     tail = lines.pop()  # "" after a complete last line
     for i, line in enumerate(lines):
         try:
