@@ -282,6 +282,15 @@ def cases(f: dict[str, str]) -> list[tuple[str, list[str], str]]:
           ("study --study dyads 0", [*st, "--study", f["study_dyads0"]], E),
           ("study --maps-dir missing", [*st, "--maps-dir", "no_such_dir", "--dyads", "1"], E),
           ("study config lr_inf", [*st, "--config", f["lr_inf"], "--dyads", "1"], E)]
+    # maps fetch: refused before any download (the base URL is a closed local port where one is needed)
+    mf = ["maps", "fetch", "--base-url", "http://127.0.0.1:9"]
+    c += [("maps fetch no name", ["maps", "fetch"], E),
+          ("maps fetch unknown digest", [*mf, "Not_a_known_map", "--dest", "m"], E),
+          ("maps fetch --sha256 malformed", [*mf, "Boston_0_1024", "--sha256", "xyz", "--dest", "m"], E),
+          ("maps fetch --dest a file", [*mf, "Boston_0_1024", "--dest", A], E),
+          ("maps fetch --base-url not a URL", ["maps", "fetch", "Boston_0_1024", "--base-url", "nowhere", "--dest", "m"], E),
+          ("maps fetch unreachable", [*mf, "Boston_0_1024", "--dest", "m"], E),
+          ("maps fetch name with a path", [*mf, "../evil", "--dest", "m"], E)]
     # serve: only inputs that must stop it before it listens (a good one serves until stopped)
     sv = ["serve", "--log-dir", "sv"]
     c += [("serve --port -1", [*sv, "--port", "-1"], E),

@@ -170,3 +170,8 @@ def test_serve_analyse_refuses_what_is_not_a_session_log(tmp_path, capsys, conte
     log = tmp_path / "s.jsonl"
     log.write_bytes(content)
     assert needle in error_line(capsys, ["serve", "--analyse", str(log)])
+
+
+def test_maps_fetch_refuses_a_base_url_that_is_no_address(tmp_path, capsys):
+    line = error_line(capsys, ["maps", "fetch", "Boston_0_1024", "--base-url", "nowhere", "--dest", str(tmp_path)])
+    assert "--base-url must be an http(s):// or file:// address, got 'nowhere'" in line

@@ -18,6 +18,7 @@ import io
 import os
 import re
 import urllib.error
+import urllib.parse
 import urllib.request
 import zipfile
 from pathlib import Path
@@ -92,6 +93,8 @@ def fetch_map(name: str, dest: str | Path | None = None, *, base_url: str = MAP_
             return {"name": name, "path": str(target), "sha256": have, "bytes": target.stat().st_size,
                     "status": "present"}
         raise ConfigError(f"maps fetch: {target} exists with another SHA-256 ({have[:12]}...); --overwrite to replace it")
+    if urllib.parse.urlparse(base_url).scheme not in ("http", "https", "file"):
+        raise ConfigError(f"maps fetch: --base-url must be an http(s):// or file:// address, got {base_url!r}")
     url = f"{base_url.rstrip('/')}/{name}.map.zip"
     try:
         with urllib.request.urlopen(url, timeout=_TIMEOUT_S) as resp:
