@@ -68,13 +68,16 @@ class GroupPolicies(nn.Module):
     def __init__(self, spec: TeamSpec, group: str, cfg: PolicyConfig):
         super().__init__()
         ids, n = spec.agents(group), len(spec.agent_groups)
+        graph = cfg.region_arch == "graph"
+        # Built in this order (region, cell, critics): the order draws the initial weights, so a cnn
+        # team starts from the weights it always has for a seed.
+        self.region = (RegionGraphPolicy(cfg.region_patch, cfg.graph_hidden, cfg.graph_layers) if graph
+                       else RegionPolicy(spec.image_channels, cfg.region_hidden))
         self.cell = CellPolicy(spec.window_channels, spec.window, spec.n_actions, cfg.cell_hidden, cfg.cell_channels)
-        if cfg.region_arch == "graph":
-            self.region = RegionGraphPolicy(cfg.region_patch, cfg.graph_hidden, cfg.graph_layers)
+        if graph:
             self.region_critic = GraphCritic(cfg.region_patch, ids, n, cfg.graph_hidden)
             self.cell_critic = GraphCritic(cfg.region_patch, ids, n, cfg.graph_hidden)
         else:
-            self.region = RegionPolicy(spec.image_channels, cfg.region_hidden)
             self.region_critic = CentralCritic(spec.state_channels, ids, n, cfg.critic_hidden)
             self.cell_critic = CentralCritic(spec.state_channels, ids, n, cfg.critic_hidden)
 
