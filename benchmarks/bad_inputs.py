@@ -59,6 +59,8 @@ def fixtures(tmp: Path) -> dict[str, str]:
     put("dupkey.yaml", "env:\n  max_steps: 100\n  max_steps: 200\n")
     put("lr_inf.yaml", "train:\n  ppo:\n    lr: .inf\n")
     put("lr_nan.yaml", "train:\n  ppo:\n    lr: .nan\n")
+    put("street_unseen.yaml", "train:\n  street_maps: [Boston_0_256, NewYork_0_256]\n")
+    put("street_shape.yaml", "train:\n  street_maps: [Boston_0_256]\n")
     put("graph_augment.yaml", "train:\n  policy:\n    region_arch: graph\n  teacher:\n    augment_regions: true\n")
     put("defuse_nan.yaml", "env:\n  reward:\n    defuse: .nan\n")
     put("penalty_huge.yaml", "env:\n  reward:\n    time_penalty: -1.0e+308\n")
@@ -194,7 +196,10 @@ def cases(f: dict[str, str]) -> list[tuple[str, list[str], str]]:
           ("train --maps-dir missing", ["train", "--maps-dir", "no_such_dir", "--quiet", "--name", "t"], E),
           ("train --device cuda without one", ["train", "--device", "cuda", "--quiet", "--name", "t"], E),
           ("train --device nosuch", ["train", "--device", "tpu", "--quiet", "--name", "t"], E),
-          ("train graph with augmented regions", ["train", "--config", f["graph_augment"], "--quiet", "--name", "t"], E)]
+          ("train graph with augmented regions", ["train", "--config", f["graph_augment"], "--quiet", "--name", "t"], E),
+          ("train on a street map kept for zero-shot tests", ["train", "--config", f["street_unseen"], "--quiet", "--name", "t"], E),
+          ("train on a street map of another shape than env.map", ["train", "--config", f["street_shape"], "--quiet",
+                                                                   "--name", "t"], E)]
     # eval
     ev = ["eval", CKPT, "--quiet"]
     c += [("eval --episodes 0", [*ev, "--episodes", "0"], E),

@@ -31,7 +31,7 @@ def main() -> None:
 
     import hmars_rl
     from hmars_rl.envs.core import SearchCore
-    from hmars_rl.envs.factory import make_worlds
+
     from hmars_rl.experiment import load_config
     from hmars_rl.policies.team import TeamSpec
     from hmars_rl.trainers.collectors import CollectionJob, make_collector
@@ -42,10 +42,10 @@ def main() -> None:
     torch.set_num_threads(exp.train.threads)
     torch.set_flush_denormal(True)
     ppo = exp.train.ppo
-    worlds = make_worlds(exp.env, exp.train.train_maps)
+    worlds = exp.train.map_pool().worlds(exp.env)
     core = SearchCore(exp.env, worlds, ppo.envs)
     policy = build_policy(TeamSpec.of(core), exp.train.policy, 0)
-    col = make_collector(CollectorConfig(), CollectionJob(exp.env, exp.train.train_maps, ppo.rollout_steps, 0), policy, core)
+    col = make_collector(CollectorConfig(), CollectionJob(exp.env, exp.train.map_pool(), ppo.rollout_steps, 0), policy, core)
     try:
         col.collect()  # warm-up: lazy tables
         if args.profile:

@@ -112,7 +112,7 @@ def main() -> None:
         ap.error(f"--envs: need positive counts, got {args.envs}")
 
     from hmars_rl.envs.core import SearchCore
-    from hmars_rl.envs.factory import make_worlds
+
     from hmars_rl.experiment import load_config
     from hmars_rl.policies.team import TeamSpec
     from hmars_rl.trainers.collectors import CollectionJob, make_collector
@@ -127,7 +127,7 @@ def main() -> None:
         exp.train.threads = args.threads
     torch.set_num_threads(exp.train.threads)
     torch.set_flush_denormal(True)
-    worlds = make_worlds(exp.env, exp.train.train_maps)
+    worlds = exp.train.map_pool().worlds(exp.env)
     ppo = exp.train.ppo
     ppo.critic_warmup_iterations = 0  # time the full update from the first iteration
     rows = []
@@ -137,7 +137,7 @@ def main() -> None:
         core = SearchCore(exp.env, worlds, ppo.envs)
         policy = build_policy(TeamSpec.of(core), exp.train.policy, 0)
         col = make_collector(CollectorConfig(backend=backend, num_collectors=n, sync=sync),
-                             CollectionJob(exp.env, exp.train.train_maps, ppo.rollout_steps, 0), policy, core)
+                             CollectionJob(exp.env, exp.train.map_pool(), ppo.rollout_steps, 0), policy, core)
         trainer = MAPPO(policy, core, ppo, 0)
         if args.autocast_update:
             trainer.update = bfloat16_update(trainer.update)

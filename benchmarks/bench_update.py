@@ -35,7 +35,7 @@ def main() -> None:
 
     import hmars_rl
     from hmars_rl.envs.core import SearchCore
-    from hmars_rl.envs.factory import make_worlds
+
     from hmars_rl.experiment import load_config
     from hmars_rl.policies.team import TeamSpec
     from hmars_rl.trainers.collectors import CollectionJob, make_collector
@@ -49,10 +49,10 @@ def main() -> None:
     torch.set_flush_denormal(True)
     ppo = exp.train.ppo
     ppo.critic_warmup_iterations = 0
-    worlds = make_worlds(exp.env, exp.train.train_maps)
+    worlds = exp.train.map_pool().worlds(exp.env)
     core = SearchCore(exp.env, worlds, ppo.envs)
     policy = build_policy(TeamSpec.of(core), exp.train.policy, 0)
-    col = make_collector(CollectorConfig(), CollectionJob(exp.env, exp.train.train_maps, ppo.rollout_steps, 0), policy, core)
+    col = make_collector(CollectorConfig(), CollectionJob(exp.env, exp.train.map_pool(), ppo.rollout_steps, 0), policy, core)
     trainer = MAPPO(policy, core, ppo, 0)
     rollout = col.collect()
     phases = {"kl_on": 1, "kl_off": ppo.kl_decay_iterations + 1}

@@ -56,14 +56,14 @@ def main() -> None:
     args = ap.parse_args()
 
     from hmars_rl.envs.core import SearchCore
-    from hmars_rl.envs.factory import make_worlds
+
     from hmars_rl.envs.symmetry import augment_regions, transform_pools
     from hmars_rl.policies.team import TeamPolicy, TeamSpec, region_pools
     from hmars_rl.trainers import bc
 
     exp, parts = teacher_rollouts(args, "region", args.region_every)
     env, tc = exp.env, exp.train.teacher
-    core = SearchCore(env, make_worlds(env, exp.train.train_maps), 1)
+    core = SearchCore(env, exp.train.map_pool().worlds(env), 1)
     spec, pools = TeamSpec.of(core), region_pools(core)
     results = []
     turned = transform_pools(pools)

@@ -10,7 +10,7 @@ import torch
 
 from hmars_rl.config import from_dict, to_dict
 from hmars_rl.envs.core import SearchCore
-from hmars_rl.envs.factory import make_worlds
+
 from hmars_rl.errors import CheckpointError, ConfigError
 from hmars_rl.experiment import ExperimentConfig
 from hmars_rl.policies.team import TeamSpec
@@ -80,9 +80,9 @@ def local_ray():
 
 def make_trainer(exp, collectors_cfg: CollectorConfig):
     env = exp.env
-    core = SearchCore(env, make_worlds(env, exp.train.train_maps), exp.train.ppo.envs)
+    core = SearchCore(env, exp.train.map_pool().worlds(env), exp.train.ppo.envs)
     policy = build_policy(TeamSpec.of(core), exp.train.policy, 0)
-    col = make_collector(collectors_cfg, CollectionJob(env, exp.train.train_maps, exp.train.ppo.rollout_steps, 0),
+    col = make_collector(collectors_cfg, CollectionJob(env, exp.train.map_pool(), exp.train.ppo.rollout_steps, 0),
                          policy, core)
     return MAPPO(policy, core, exp.train.ppo, 0), col
 

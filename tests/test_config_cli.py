@@ -55,7 +55,7 @@ def test_default_yaml_names_only_its_overrides_of_the_dataclass_defaults():
     assert sorted(d.split(":")[0] for d in differ) == sorted(DEFAULT_YAML_OVERRIDES), differ
 
 
-@pytest.mark.parametrize("path", ["configs/long.yaml", "experiments/configs/region_hidden32.yaml",
+@pytest.mark.parametrize("path", ["configs/long.yaml", "configs/streets.yaml", "experiments/configs/region_hidden32.yaml",
                                   "experiments/configs/validation.yaml", "experiments/configs/no_mask_idle.yaml",
                                   "experiments/configs/independent_draws.yaml", "experiments/configs/validation_window7.yaml"])
 def test_benchmark_configs_differ_from_the_default_only_where_they_say(path):
@@ -64,6 +64,9 @@ def test_benchmark_configs_differ_from_the_default_only_where_they_say(path):
     changed = {f"{s}.{k}" for s in ("env", "train") for k, v in cfg[s].items() if v != default[s][k]}
     expected = {"configs/long.yaml": {"train.name", "train.train_maps", "train.checkpoint_every", "train.teacher",
                                       "train.ppo"},
+                "configs/streets.yaml": {"env.map", "env.max_steps", "train.name", "train.train_maps",
+                                         "train.street_maps", "train.policy",
+                                         "train.teacher", "train.ppo", "train.eval"},
                 "experiments/configs/region_hidden32.yaml": {"train.name", "train.policy", "train.eval"},
                 "experiments/configs/validation.yaml": {"train.eval"},
                 "experiments/configs/no_mask_idle.yaml": {"env.defuse", "train.eval"},

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from hmars_rl.envs.core import SearchCore
-from hmars_rl.envs.factory import make_worlds
+from hmars_rl.envs.factory import MapPool, make_worlds
 from hmars_rl.policies.team import TeamSpec
 from hmars_rl.trainers.collectors import CollectionJob, DirectCollector
 from hmars_rl.trainers.config import CollectorConfig
@@ -25,7 +25,7 @@ def make_trainer(arch: str = "cnn", **ppo):
     exp.train.policy.region_arch = arch
     core = SearchCore(exp.env, make_worlds(exp.env, 1), exp.train.ppo.envs)
     policy = build_policy(TeamSpec.of(core), exp.train.policy, 0)
-    collector = DirectCollector(CollectorConfig(), CollectionJob(exp.env, 1, exp.train.ppo.rollout_steps, 0), policy, core)
+    collector = DirectCollector(CollectorConfig(), CollectionJob(exp.env, MapPool(1), exp.train.ppo.rollout_steps, 0), policy, core)
     trainer = MAPPO(policy, core, exp.train.ppo, seed=0)
     trainer.collect = collector.collect  # the tests' rollouts, on the learner's own simulator
     return trainer

@@ -6,6 +6,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from hmars_rl.envs.factory import MapPool
 from hmars_rl.envs.region_tokens import AGENT_SCALARS, PATCH_CHANNELS, REGION_SCALARS
 from hmars_rl.errors import CheckpointError
 from hmars_rl.policies import checkpoint
@@ -114,7 +115,7 @@ def test_teacher_tokens_of_workers_with_other_region_counts_line_up(tmp_path):
     exp = tiny(tmp_path)
     cfg = exp.train.policy
     cfg.region_arch, cfg.region_patch = "graph", PATCH
-    data = teacher.collect(exp.env, teacher.TeacherJob(2, 2, 3, 0, 1, workers=2, policy=cfg))
+    data = teacher.collect(exp.env, teacher.TeacherJob(MapPool(2), 2, 3, 0, 1, workers=2, policy=cfg))
     tokens = data["region_images"]
     start = len(PATCH_CHANNELS) * PATCH * PATCH
     valid = tokens[..., start + VALID].astype(bool)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from hmars_rl.envs.core import SearchCore
-from hmars_rl.envs.factory import make_worlds
+from hmars_rl.envs.factory import MapPool, make_worlds
 from hmars_rl.policies.team import TeamSpec
 from hmars_rl.trainers import teacher
 from hmars_rl.policies.checkpoint import build_policy
@@ -22,7 +22,7 @@ def setup():
 
 
 def run(env, learner=None, beta=1.0):
-    return teacher.rollout(env, [0], 2, 16, seed=3, region_every=1, learner=learner, beta=beta)
+    return teacher.rollout(env, MapPool(1), [0], 2, 16, seed=3, region_every=1, learner=learner, beta=beta)
 
 
 def test_dagger_with_beta_one_is_the_teachers_own_rollout():
@@ -85,7 +85,7 @@ def test_the_teachers_masked_waiting_defuse_is_labelled_as_the_stay_the_simulato
     out = {}
     for idle in (False, True):
         cfg = dataclasses.replace(env, defuse=dataclasses.replace(env.defuse, mask_idle=idle))
-        out[idle] = teacher.rollout(cfg, [0], 2, 120, seed=3, region_every=4)
+        out[idle] = teacher.rollout(cfg, MapPool(1), [0], 2, 120, seed=3, region_every=4)
     np.testing.assert_array_equal(out[False]["cell_window"], out[True]["cell_window"])
     defuse = out[True]["cell_mask"].shape[1] - 1
     changed = out[False]["cell_action"] != out[True]["cell_action"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 from typing import Optional, Sequence
@@ -66,6 +67,63 @@ def make_worlds(config: EnvConfig, n_maps: int = 1, *, grid: Optional[GridMap] =
     worlds = [build_world(g, config.hierarchy) for g in grids]
     check_start_cells(config, worlds)
     return worlds
+
+
+#: The street maps a team may be trained on: the study map and three others. Every other street map
+#: is kept unseen, for zero-shot tests (``NewYork_0_256`` first), so a config naming one is refused.
+TRAINING_STREET_MAPS = ("Berlin_0_256", "Berlin_1_256", "Boston_0_256", "Paris_1_256")
+
+
+def check_training_street_maps(names: Sequence[str], field: str = "train.street_maps") -> None:
+    """Refuse a street map outside :data:`TRAINING_STREET_MAPS`, or one named twice."""
+    for name in names:
+        if name not in TRAINING_STREET_MAPS:
+            raise ConfigError(f"{field}: {name!r} is not a training street map (choose from "
+                              f"{', '.join(TRAINING_STREET_MAPS)}); the others are kept for zero-shot tests")
+    twice = sorted({n for n in names if list(names).count(n) > 1})
+    if twice:
+        raise ConfigError(f"{field}: {twice[0]!r} is named twice")
+
+
+@dataclasses.dataclass(frozen=True)
+class MapPool:
+    """The training maps of a run: ``procedural`` seeded maps of ``env.map`` (seeds map.seed ..
+    map.seed + procedural - 1), then the street maps ``streets``. Position ``i`` in the pool is the
+    world index of the run's cores, rollouts and teacher samples. Picklable: it travels to workers."""
+
+    procedural: int
+    streets: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        check_training_street_maps(self.streets)
+        if self.procedural < 0 or len(self) < 1:
+            raise ConfigError(f"training maps: need procedural >= 0 and at least one map, got {self.procedural} "
+                              f"procedural and {len(self.streets)} street maps")
+
+    def __len__(self) -> int:
+        return self.procedural + len(self.streets)
+
+    def grid(self, config: EnvConfig, i: int) -> GridMap:
+        """The map at position ``i`` of the pool."""
+        if i < self.procedural:
+            return build_grid(config.map, seed_offset=i)
+        m = config.map
+        return load_map(self.streets[i - self.procedural], maps_dir=m.maps_dir, cell_size_m=m.cell_size_m,
+                        connectivity=m.connectivity)
+
+    def worlds(self, config: EnvConfig, positions: Optional[Sequence[int]] = None) -> list[World]:
+        """The worlds at ``positions`` (all, in pool order, by default); they must share one shape."""
+        positions = range(len(self)) if positions is None else positions
+        grids = [self.grid(config, i) for i in positions]
+        shape = (config.map.height, config.map.width)
+        for g in grids:
+            if g.shape != shape and g.name in self.streets:
+                raise ConfigError(f"train.street_maps: {g.name} is {g.shape[0]}x{g.shape[1]}, the procedural maps "
+                                  f"of env.map are {shape[0]}x{shape[1]}; a run's maps share one shape (set "
+                                  f"env.map.height and env.map.width to {g.shape[0]} and {g.shape[1]})")
+        worlds = [build_world(g, config.hierarchy) for g in grids]
+        check_start_cells(config, worlds)
+        return worlds
 
 
 def make_core(config: EnvConfig, batch_size: int = 1, *, worlds: Optional[Sequence[World]] = None,

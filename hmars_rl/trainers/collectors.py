@@ -41,7 +41,7 @@ from typing import Any, Optional
 import torch
 
 from hmars_rl.envs.core import SearchCore
-from hmars_rl.envs.factory import make_worlds
+from hmars_rl.envs.factory import MapPool
 from hmars_rl.errors import CheckpointError, ConfigError
 from hmars_rl.policies.checkpoint import build_policy, spec_from_dict
 from hmars_rl.policies.team import TeamController, region_mask
@@ -142,7 +142,7 @@ class CollectionJob:
     """What every collector of a run builds and runs (picklable: it travels to worker processes and Ray actors)."""
 
     env_cfg: Any  #: the simulator's EnvConfig
-    train_maps: int  #: procedural training maps, seeds map.seed .. map.seed + n - 1
+    maps: MapPool  #: the training maps
     steps: int  #: steps per environment per rollout
     seed: int  #: the run's seed (worker k: seed + WORKER_SEED_STRIDE * k)
     spec: dict = dataclasses.field(default_factory=dict)  #: the team's TeamSpec as a dict (workers build their copy)
@@ -159,7 +159,7 @@ class RolloutWorker:
     def __init__(self, job: CollectionJob, n_envs: int, index: int = 0, *, policy=None, core=None):
         if core is None:
             torch.set_num_threads(1)  # one core per collector: the learner and the other workers have the rest
-            core = SearchCore(job.env_cfg, make_worlds(job.env_cfg, job.train_maps), n_envs)
+            core = SearchCore(job.env_cfg, job.maps.worlds(job.env_cfg), n_envs)
         if policy is None:
             policy = build_policy(spec_from_dict(job.spec), job.policy_cfg, job.seed)
         self.index, self.core, self.policy, self.steps = index, core, policy, job.steps

@@ -8,6 +8,7 @@ from typing import Literal
 import torch
 
 from hmars_rl.config import check, check_at_least, fld
+from hmars_rl.envs.factory import TRAINING_STREET_MAPS, MapPool, check_training_street_maps
 from hmars_rl.policies.config import PolicyConfig
 
 
@@ -125,6 +126,9 @@ class TrainConfig:
     name: str = fld("default", "run name: output goes to runs/<name>/")
     runs_dir: str = fld("runs", "parent folder of run folders")
     train_maps: int = fld(32, "procedural training maps, seeds map.seed .. map.seed + n - 1")
+    street_maps: list[str] = fld([], "street maps added to the training maps, each drawn as often as one procedural "
+                                     f"map; only {', '.join(TRAINING_STREET_MAPS)} (the others are kept for "
+                                     "zero-shot tests), of env.map's height and width")
     seed: int = fld(0, "seed of the trainer (networks, rollouts)")
     threads: int = fld(2, "torch CPU threads")
     device: Literal["cpu", "cuda", "auto"] = fld(
@@ -139,7 +143,10 @@ class TrainConfig:
     eval: EvalConfig = fld(EvalConfig(), "held-out evaluation")
 
     def validate(self) -> None:
-        check(self.train_maps >= 1, f"train_maps: must be >= 1, got {self.train_maps}")
+        check(self.train_maps >= 0, f"train_maps: must be >= 0, got {self.train_maps}")
+        check(self.train_maps + len(self.street_maps) >= 1,
+              "train_maps: 0 with no street_maps leaves no training map (set train_maps >= 1 or name street_maps)")
+        check_training_street_maps(self.street_maps, "street_maps")
         check(self.threads >= 1, f"threads: must be >= 1, got {self.threads}")
         check(self.device != "cuda" or torch.cuda.is_available(),
               "device: 'cuda' asked for, but torch sees no CUDA device (choose cpu or auto)")
@@ -155,6 +162,10 @@ class TrainConfig:
               "region policy's; the graph policy's tokens have none), got region_arch graph")
         check(bool(self.name) and not {"/", "\\"} & set(self.name) and self.name not in (".", ".."),
               f"name: a run name is a plain folder name such as 'long_seed0' (no '/', not '.' or '..'), got {self.name!r}")
+
+    def map_pool(self) -> MapPool:
+        """The training maps: :attr:`train_maps` procedural ones, then :attr:`street_maps`."""
+        return MapPool(self.train_maps, tuple(self.street_maps))
 
     def torch_device(self) -> torch.device:
         """The device :attr:`device` names (``auto``: the first CUDA device when there is one)."""

@@ -153,12 +153,18 @@ def check_resumable(config: dict, payload: dict, path: Path) -> None:
     if payload["config"]["train"]["policy"] != config["train"]["policy"]:
         raise CheckpointError(f"{path}: written with other train.policy sizes "
                               f"({payload['config']['train']['policy']}) than this config's ({config['train']['policy']})")
+    was, now = payload["config"]["train"], config["train"]
+    # A MAPPO checkpoint's episodes, and a stopped imitation's teacher data, index the training
+    # maps; the imitation checkpoint holds neither, so MAPPO may start from it on other maps.
+    for key in ("train_maps", "street_maps"):
+        if payload["counters"]["phase"] != "imitation" and was.get(key, []) != now.get(key, []):
+            raise CheckpointError(f"{path}: written with train.{key} {was.get(key, [])}, this config has "
+                                  f"{now.get(key, [])}; resume with the run's own config.yaml")
     if payload["counters"]["phase"] == "cloning":
         # the stages still to run must draw the same teacher data as the ones done
-        was, now = payload["config"]["train"], config["train"]
         changed = [(f"teacher.{k}", was["teacher"].get(k), now["teacher"].get(k))
                    for k in sorted(set(was["teacher"]) | set(now["teacher"]))]
-        changed += [(k, was[k], now[k]) for k in ("train_maps", "seed")]
+        changed += [("seed", was["seed"], now["seed"])]
         changed = [c for c in changed if c[1] != c[2]]
         if changed:
             key, old, new = changed[0]

@@ -1,4 +1,4 @@
-"""Teacher data: tabular H-MARS decisions on seeded procedural maps, in parallel processes.
+"""Teacher data: tabular H-MARS decisions on the training maps, in parallel processes.
 
 Each worker runs a batched core over the training maps; at every step H-MARS plans every
 environment (one planner per environment: its region sums are incremental per belief), and
@@ -36,7 +36,7 @@ import torch
 
 from hmars_rl.envs.config import EnvConfig
 from hmars_rl.envs.core import SearchCore
-from hmars_rl.envs.factory import build_grid, build_world
+from hmars_rl.envs.factory import MapPool
 from hmars_rl.envs.view import planner_view
 from hmars_rl.planning import make_planner
 from hmars_rl.policies.config import PolicyConfig
@@ -60,15 +60,14 @@ def _teacher_regions(decisions: list[dict], core, here: torch.Tensor) -> torch.T
     return out
 
 
-def rollout(env_config: EnvConfig, map_offsets: list[int], n_envs: int, steps: int, seed: int, region_every: int,
+def rollout(env_config: EnvConfig, maps: MapPool, positions: list[int], n_envs: int, steps: int, seed: int, region_every: int,
             learner: Optional[dict] = None, beta: float = 1.0, policy_cfg: Optional[PolicyConfig] = None
             ) -> dict[str, np.ndarray]:
-    """One teacher rollout (a worker's job); ``learner``: the state dict and config of a TeamPolicy;
+    """One teacher rollout (a worker's job) over the maps at ``positions`` of ``maps``; ``learner``: the state dict and config of a TeamPolicy;
     ``policy_cfg``: the team's config, whose region policy decides what a region sample observes."""
 
     torch.set_num_threads(1)
-    worlds = [build_world(build_grid(env_config.map, seed_offset=o), env_config.hierarchy) for o in map_offsets]
-    core = SearchCore(env_config, worlds, n_envs)
+    core = SearchCore(env_config, maps.worlds(env_config, positions), n_envs)
     core.reset(seed=seed)
     ctl = TeamController(_learner(learner), core, seed=seed) if learner is not None else None
     observer = region_observer(core, policy_cfg or PolicyConfig())
@@ -135,7 +134,7 @@ def _learner(blob: dict):
 class TeacherJob:
     """One teacher rollout over the training maps, split between worker processes."""
 
-    n_maps: int  #: training maps, offsets 0 .. n_maps - 1
+    maps: MapPool  #: the training maps
     n_envs: int  #: environments in all
     steps: int
     seed: int  #: worker k's rollout is seeded ``seed * 1000 + k``
@@ -152,7 +151,7 @@ class TeacherJob:
     def of(cls, train, seed: int, learner: Optional[dict] = None) -> "TeacherJob":
         """The job of a run's ``train`` config (its ``teacher`` section) with ``seed``."""
         tc = train.teacher
-        return cls(train.train_maps, tc.envs, tc.steps, seed, tc.region_every, tc.workers, learner,
+        return cls(train.map_pool(), tc.envs, tc.steps, seed, tc.region_every, tc.workers, learner,
                    tc.dagger_beta if learner is not None else 1.0, train.policy)
 
 
@@ -172,13 +171,13 @@ def collect(env_config: EnvConfig, job: TeacherJob) -> dict[str, np.ndarray]:
     """Teacher data from ``job.workers`` processes, each over its share of the maps and environments.
 
     The world of each sample is reported as its map offset (``region_world`` indexes the
-    training maps ``0 .. n_maps - 1``).
+    training maps ``0 .. len(job.maps) - 1``).
     """
-    n_maps, n_envs, workers = job.n_maps, job.n_envs, job.workers
+    n_maps, n_envs, workers = len(job.maps), job.n_envs, job.workers
     workers = max(1, min(workers, n_envs))
     shares = np.array_split(np.arange(n_maps), workers) if n_maps >= workers else [np.arange(n_maps)] * workers
     envs = [len(x) for x in np.array_split(np.arange(n_envs), workers)]
-    jobs = [(env_config, [int(i) for i in share], e, job.steps, job.seed * 1000 + k, job.region_every, job.learner,
+    jobs = [(env_config, job.maps, [int(i) for i in share], e, job.steps, job.seed * 1000 + k, job.region_every, job.learner,
              job.beta, job.policy)
             for k, (share, e) in enumerate(zip(shares, envs))]
     if workers == 1:
@@ -210,7 +209,7 @@ def two_rollouts(exp, train_envs: int, val_envs: int, level: str, region_every: 
     every = tc.region_every if region_every is None else region_every
     out = {}
     for split, envs, seed in (("train", train_envs, 0), ("val", val_envs, 99)):
-        raw = collect(env, TeacherJob(exp.train.train_maps, envs, tc.steps, seed, every, tc.workers,
+        raw = collect(env, TeacherJob(exp.train.map_pool(), envs, tc.steps, seed, every, tc.workers,
                                       policy=exp.train.policy))
         out[split] = {k: torch.from_numpy(v) for k, v in raw.items() if k.startswith(f"{level}_")}
     return out

@@ -38,7 +38,6 @@ import torch
 
 from hmars_rl.config import dump_yaml, to_dict
 from hmars_rl.envs.core import SearchCore
-from hmars_rl.envs.factory import make_worlds
 from hmars_rl.errors import ConfigError, TrainingDivergedError
 from hmars_rl.policies.checkpoint import build_policy, team_payload
 from hmars_rl.policies.team import TeamSpec, region_structure
@@ -132,9 +131,10 @@ class Trainer:
 
     def _run(self) -> dict[str, Any]:
         cfg, opts = self.train, self.options
-        self.run_folder.claim(resume=opts.resume, overwrite=opts.overwrite)
         device = cfg.torch_device()
-        self.core = SearchCore(self.env, make_worlds(self.env, cfg.train_maps), cfg.ppo.envs, device)
+        # The maps first: one the config cannot have (a street map of another shape) leaves no run folder.
+        self.core = SearchCore(self.env, cfg.map_pool().worlds(self.env), cfg.ppo.envs, device)
+        self.run_folder.claim(resume=opts.resume, overwrite=opts.overwrite)
         # Built on the CPU, then moved: the same initial weights on every device.
         self.policy = build_policy(TeamSpec.of(self.core), cfg.policy, cfg.seed).to(device)
         saved = self._resume() if opts.resume else None
@@ -188,7 +188,7 @@ class Trainer:
 
     def _mappo(self, saved: Optional[dict]) -> None:
         cfg = self.train
-        job = CollectionJob(self.env, cfg.train_maps, cfg.ppo.rollout_steps, cfg.seed)
+        job = CollectionJob(self.env, cfg.map_pool(), cfg.ppo.rollout_steps, cfg.seed)
         self.collector = make_collector(cfg.collector, job, self.policy, self.core)
         try:
             self.algorithm = self.algorithm_class(self.policy, self.core, cfg.ppo, cfg.seed)
