@@ -7,6 +7,7 @@ import json
 import pytest
 
 from hmars_rl.errors import ConfigError
+from hmars_rl.evaluation import bench_task
 from hmars_rl.evaluation.bench_task import EpisodeFile, run_task_benchmark
 
 KW = {"maps": ["random32"], "planners": ["random", "greedy"], "steps": 6, "workers": 1, "progress": False}
@@ -52,3 +53,19 @@ def test_a_file_of_another_setting_is_refused(tmp_path):
     path.write_text('{"map": 1}\n')
     with pytest.raises(ConfigError, match="line 1 is not an episode"):
         EpisodeFile(path, 6, 0.9)
+
+
+def test_one_worker_records_each_episode_before_the_next_starts(tmp_path, monkeypatch):
+    path = tmp_path / "eps.jsonl"
+    real, calls = bench_task._episode, []
+
+    def dies_on_the_fourth(job):
+        calls.append(job)
+        if len(calls) == 4:
+            raise KeyboardInterrupt("stopped")
+        return real(job)
+
+    monkeypatch.setattr(bench_task, "_episode", dies_on_the_fourth)
+    with pytest.raises(KeyboardInterrupt):
+        run_task_benchmark(seeds=2, episodes=path, **KW)
+    assert [(e["planner"], e["seed"]) for e in lines(path)] == [("random", 0), ("greedy", 0), ("random", 1)]

@@ -18,6 +18,7 @@ is refused; a last line cut off by a kill is dropped.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import json
 import os
 import time
@@ -74,13 +75,15 @@ def summarise(episodes: list[dict]) -> list[dict]:
     return rows
 
 
-class _InProcess(cf.Executor):
-    """``workers == 1``: the episodes in this process, in order (no process start, worlds cached)."""
-
-    def submit(self, fn, /, *args, **kwargs) -> cf.Future:
-        fut: cf.Future = cf.Future()
-        fut.set_result(fn(*args, **kwargs))
-        return fut
+def _finished(pool: Optional[cf.Executor], jobs: list[tuple]):
+    """Each job's episode as it finishes. Without a pool (one worker) a job starts only once the
+    one before it has been taken (and so recorded): a run stopped after hours keeps every episode
+    it finished, where submitting them all first would keep none."""
+    if pool is None:
+        yield from map(_episode, jobs)
+        return
+    for fut in cf.as_completed([pool.submit(_episode, job) for job in jobs]):
+        yield fut.result()
 
 
 def _key(ep: dict) -> tuple[str, str, int]:
@@ -156,12 +159,12 @@ def run_task_benchmark(*, maps: Sequence[str] = TASK_MAPS, planners: Sequence[st
         new.append(ep)
 
     pairs = [(name, planner) for name in maps for planner in planners]
-    with (cf.ProcessPoolExecutor(max_workers=workers) if workers > 1 else _InProcess()) as pool:
+    with cf.ProcessPoolExecutor(max_workers=workers) if workers > 1 else contextlib.nullcontext() as pool:
         # Probe one seed of each first: its time decides how many seeds fit the budget.
-        probes = {pool.submit(_episode, (name, planner, 0, steps, compliance, maps_dir, params)): (name, planner)
-                  for name, planner in pairs if (name, planner, 0) not in done}
-        for fut in cf.as_completed(probes):
-            record(fut.result())
+        probes = [(name, planner, 0, steps, compliance, maps_dir, params) for name, planner in pairs
+                  if (name, planner, 0) not in done]
+        for ep in _finished(pool, probes):
+            record(ep)
         counts = {}
         for name, planner in pairs:
             first = done[(name, planner, 0)]
@@ -173,9 +176,8 @@ def run_task_benchmark(*, maps: Sequence[str] = TASK_MAPS, planners: Sequence[st
             counts[(name, planner)] = n
         jobs = [(name, planner, s, steps, compliance, maps_dir, params) for s in range(1, seeds)
                 for name, planner in pairs if s < counts[(name, planner)] and (name, planner, s) not in done]
-        futures = [pool.submit(_episode, job) for job in jobs]
-        for fut in tqdm(cf.as_completed(futures), total=len(futures), desc="task episodes", disable=not progress):
-            record(fut.result())
+        for ep in tqdm(_finished(pool, jobs), total=len(jobs), desc="task episodes", disable=not progress):
+            record(ep)
     ran = {_key(e) for e in new}
     kept = sorted((e for (name, planner, s), e in done.items()
                    if (name, planner) in counts and s < counts[(name, planner)]),
