@@ -201,6 +201,17 @@ def to_dict(obj: Any) -> Any:
     return obj
 
 
+def finite_json(obj):
+    """``obj`` with every NaN or infinite float replaced by None (strict JSON), recursively."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: finite_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite_json(v) for v in obj]
+    return obj
+
+
 def load_yaml(cls: type[T], path: str | Path) -> T:
     """Read a YAML file into the config dataclass ``cls`` (errors name the file)."""
     path = Path(path)

@@ -17,6 +17,7 @@ from hmars_rl.cli import (
     export,
     guide,
     maps,
+    replicate,
     run,
     serve,
     study,
@@ -26,7 +27,7 @@ from hmars_rl.cli import (
 from hmars_rl.cli.common import Parser
 from hmars_rl.errors import HmarsError
 
-VERBS = (world, maps, demo, run, bench, train, eval, export, guide, study, serve)
+VERBS = (world, maps, demo, run, bench, train, eval, export, guide, study, replicate, serve)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 from pathlib import Path
 
 from hmars_rl.cli.common import (
@@ -24,7 +23,7 @@ from hmars_rl.cli.common import (
     positive_int,
     write_json,
 )
-from hmars_rl.config import from_dict, load_yaml
+from hmars_rl.config import finite_json, from_dict, load_yaml
 from hmars_rl.errors import ConfigError
 from hmars_rl.study.plots import plot_leadership, plot_outcomes
 from hmars_rl.study.runner import StudyConfig, describe_parameters, run_study
@@ -137,14 +136,3 @@ def write_outputs(result: dict, out: Path, json_path) -> None:
     clean = finite_json(result)
     write_json(str(out / "study.json"), clean)
     write_json(json_path, clean)
-
-
-def finite_json(obj):
-    """``obj`` with every NaN or infinite float replaced by None (strict JSON), recursively."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: finite_json(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [finite_json(v) for v in obj]
-    return obj

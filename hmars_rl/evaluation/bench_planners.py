@@ -35,8 +35,10 @@ STREET_1024 = ("Berlin_0_1024", "Boston_0_1024", "NewYork_0_1024", "Paris_0_1024
 DEFAULT_MAPS = ("grid9x5", "random32", "random100", "city200") + STREET_256 + STREET_1024
 
 
-def make_bench_world(name: str, maps_dir: Optional[str] = None) -> World:
-    """The worlds of the benchmark: the paper's 45-state game, procedural maps, street maps."""
+def bench_grid(name: str, maps_dir: Optional[str] = None) -> tuple[GridMap, Optional[int]]:
+    """The grid of a benchmark world and the regions asked of its hierarchy (None: the default):
+    the paper's 45-state game, procedural maps, street maps. Cheap (no hierarchy), so a missing
+    map is refused (MapError) before any work."""
 
     n_regions = None
     if name == "grid9x5":  # the 45-state Minesweeper game of MARS
@@ -50,6 +52,12 @@ def make_bench_world(name: str, maps_dir: Optional[str] = None) -> World:
         grid = generate("city", 200, 200, seed=0)
     else:
         grid = load_map(name, maps_dir=maps_dir)
+    return grid, n_regions
+
+
+def make_bench_world(name: str, maps_dir: Optional[str] = None) -> World:
+    """The worlds of the benchmark (:func:`bench_grid`) with their hierarchies."""
+    grid, n_regions = bench_grid(name, maps_dir)
     return World(grid, build_hierarchy(grid, n_regions=n_regions))
 
 
@@ -96,6 +104,7 @@ def run_planner_benchmark(*, maps: Sequence[str] = DEFAULT_MAPS, planners: Seque
                 continue
             rows.append({"map": name, "states": world.grid.n_free, "regions": world.finest.n_regions, "planner": p,
                          "replans": len(ts), "median_s": statistics.median(ts), "p95_s": _percentile(ts, 95),
+                         "times_s": ts,
                          "note": capped.get(p, "") if len(ts) < replans else ""})
         if progress:
             line = "  ".join(f"{r['planner']} {1000 * r['median_s']:.1f}ms" for r in rows if r["map"] == name)

@@ -101,6 +101,16 @@ def summarise(episodes: list[dict]) -> dict:
     return out
 
 
+def episode_means(episode: dict) -> dict:
+    """One episode's mean of every metric per type over all its human-steps (None where it has
+    none): the pairs of a paired comparison of the types, which are measured on the same steps."""
+    out = {}
+    for t, name in HEATMAP_TYPES.items():
+        s, n = episode["sums"][t]["all"], episode["counts"][t]["all"]
+        out[name] = {m: s[m] / n[m] if n[m] else None for m in METRICS}
+    return out
+
+
 def stability_summary(episodes: list[dict]) -> dict:
     """Switches and path changes per human-minute, shown (hysteresis) vs raw decisions."""
     minutes = sum(e["human_minutes"] for e in episodes)
@@ -138,7 +148,8 @@ def run_guidance_comparison(world, env_config, *, planner: str = "hmars", episod
         "types": summarise(eps),
         "stability": stability_summary(eps),
         "outcome": {k: _mean_ci([e["episode"][k] for e in eps]) for k in ("confirmed", "defused")},
-        "per_episode": [{k: e[k] for k in ("seed", "seconds", "episode", "stability")} for e in eps],
+        "per_episode": [{**{k: e[k] for k in ("seed", "seconds", "episode", "stability")}, "types": episode_means(e)}
+                        for e in eps],
     }
 
 
