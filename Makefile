@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml constraints.txt
 	# torch first and exactly: the CPU wheel on this disk, not a CUDA build from the index.
 	$(BIN)/pip install -q torch==2.13.0
 	# ray: the tests start a local Ray cluster (train.collector.backend: ray).
-	$(BIN)/pip install -q -c constraints.txt -e '.[dev,ray,serve,video]'
+	$(BIN)/pip install -q -c constraints.txt -e '.[dev,ray,serve,video,fast]'
 	touch $(STAMP)
 
 test: $(STAMP)

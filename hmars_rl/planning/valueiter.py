@@ -36,6 +36,44 @@ import scipy.sparse as sp
 
 from hmars_rl.errors import ConfigError
 
+try:
+    import numba
+except ImportError:  # optional (the ``fast`` extra): the numpy sweep gives the same values, slower
+    numba = None
+
+#: Whether :func:`value_iteration` sweeps with the compiled kernel (numba installed). Both sweeps
+#: do the same float operations in the same order per state (gather, max, times gamma, plus r),
+#: so their values are bit for bit equal (tests/test_valueiter.py); set it False to time the
+#: numpy sweep (benchmarks/bench_mars.py).
+COMPILED = numba is not None
+
+
+def _compiled_sweeps(columns: np.ndarray, v: np.ndarray, r: np.ndarray, gamma: float, tol: float,
+                     max_iter: int, new: np.ndarray) -> tuple[np.ndarray, int]:
+    """The loop of :func:`value_iteration` state by state: one pass over the table per sweep
+    instead of a dozen array passes (numpy's), the same values."""
+    n_cols, n = columns.shape
+    for sweep in range(1, max_iter + 1):
+        delta = 0.0
+        for s in range(n):
+            m = v[columns[0, s]]
+            for d in range(1, n_cols):
+                x = v[columns[d, s]]
+                if x > m:  # noqa: PLR1730 (numpy's maximum, spelled out: the same value on a tie)
+                    m = x
+            m = m * gamma
+            m = m + r[s]
+            delta = max(delta, abs(m - v[s]))
+            new[s] = m
+        v, new = new, v
+        if delta <= tol:
+            return v, sweep
+    return v, max_iter
+
+
+if numba is not None:
+    _compiled_sweeps = numba.njit(cache=True, nogil=True)(_compiled_sweeps)
+
 Neighbours = Union[sp.spmatrix, sp.sparray, tuple[np.ndarray, np.ndarray], np.ndarray]
 
 
@@ -139,7 +177,9 @@ def value_iteration(
         return v, 0
     # Column by column with preallocated buffers: one gather per action instead of an (S, D+1)
     # temporary, about 4x faster on the 48k-state street maps (MARS's whole cost).
-    columns = np.ascontiguousarray(table.T)
+    columns = np.ascontiguousarray(table.T, dtype=np.int64)
+    if COMPILED:
+        return _compiled_sweeps(columns, v, r, float(gamma), float(tol), int(max_iter), np.empty_like(v))
     new, buf = np.empty_like(v), np.empty_like(v)
     for sweep in range(1, int(max_iter) + 1):
         np.take(v, columns[0], out=new)
