@@ -81,6 +81,13 @@ def fixtures(tmp: Path) -> dict[str, str]:
     put("binary.map", bytes(range(256)) * 8)
     put("notckpt.pt", "not a checkpoint\n")
     put("report_list.json", "[1, 2, 3]\n")
+    put("rep_nomap.yaml", "task_maps: [No_such_map_9]\n")
+    put("rep_seeds0.yaml", "seeds: 0\n")
+    put("rep_unknown.yaml", "seedz: 3\n")
+    put("rep_eps.jsonl", '{"map": "random32", "planner": "oracle", "seed": 0, "steps_asked": 7, "compliance": 0.9}\n')
+    (tmp / "rep_done").mkdir(exist_ok=True)
+    (tmp / "rep_done" / "report.md").write_text("# a finished report\n")
+    f["rep_done"] = str(tmp / "rep_done")
     put("report_binary.json", bytes(range(256)))
     big = tmp / "big5000.map"
     if not big.is_file():
@@ -282,6 +289,23 @@ def cases(f: dict[str, str]) -> list[tuple[str, list[str], str]]:
           ("study --study dyads 0", [*st, "--study", f["study_dyads0"]], E),
           ("study --maps-dir missing", [*st, "--maps-dir", "no_such_dir", "--dyads", "1"], E),
           ("study config lr_inf", [*st, "--config", f["lr_inf"], "--dyads", "1"], E)]
+    # replicate: refused before any section runs
+    rp = ["replicate", "--quiet", "--out", "r"]
+    c += [("replicate no --out", ["replicate"], E),
+          ("replicate --out a file", ["replicate", "--quiet", "--out", A], E),
+          ("replicate --out under a file", ["replicate", "--quiet", "--out", under], E),
+          ("replicate --out unwritable", ["replicate", "--quiet", "--out", f"{B}/r"], E),
+          ("replicate --out holds a report", ["replicate", "--quiet", "--out", f["rep_done"]], E),
+          ("replicate map missing", [*rp, "--settings", f["rep_nomap"]], E),
+          ("replicate --settings seeds 0", [*rp, "--settings", f["rep_seeds0"]], E),
+          ("replicate --settings unknown key", [*rp, "--settings", f["rep_unknown"]], E),
+          ("replicate --settings binary", [*rp, "--settings", f["binary"]], E),
+          ("replicate --settings missing", [*rp, "--settings", "nope.yaml"], E),
+          ("replicate --workers 0", [*rp, "--workers", "0"], E),
+          ("replicate --task-episodes a folder", [*rp, "--task-episodes", D], E),
+          ("replicate --task-episodes of another setting", [*rp, "--quick", "--task-episodes", f["rep_eps"]], E),
+          ("replicate --json unwritable", [*rp, "--json", f"{B}/r.json"], E),
+          ("replicate --maps-dir missing", [*rp, "--maps-dir", "no_such_dir"], E)]
     # maps fetch: refused before any download (the base URL is a closed local port where one is needed)
     mf = ["maps", "fetch", "--base-url", "http://127.0.0.1:9"]
     c += [("maps fetch no name", ["maps", "fetch"], E),

@@ -17,7 +17,8 @@ from hmars_rl.cli.common import (
     positive_int,
     write_json,
 )
-from hmars_rl.replicate.runner import ReplicateConfig, quick_config, run_replicate
+from hmars_rl.config import load_yaml
+from hmars_rl.replicate.runner import QUICK, ReplicateConfig, run_replicate
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -25,6 +26,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("replicate", help="every comparison of the paper's section 4 in simulation: one report")
     p.add_argument("--out", required=True, help="output folder: report.md, report.json, the plots, the sections' JSON")
     p.add_argument("--quick", action="store_true", help="small sizes, a few minutes (the intervals are wide)")
+    p.add_argument("--settings", default=None, metavar="YAML",
+                   help="the sizes as a YAML of ReplicateConfig's fields (docs/REPLICATE.md); --quick replaces those it sets")
     p.add_argument("--overwrite", action="store_true", help="run again into a folder that holds a report")
     p.add_argument("--task-episodes", default=None, metavar="JSONL",
                    help="the task benchmark's resumable episodes file (default OUT/task_episodes.jsonl)")
@@ -38,7 +41,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     """Run ``hmars replicate`` (module docstring); returns the exit code."""
     check_outputs(args, files=("json", "task_episodes"), folders=("out",))
-    cfg = quick_config() if args.quick else ReplicateConfig()
+    cfg = load_yaml(ReplicateConfig, args.settings) if args.settings else ReplicateConfig()
+    if args.quick:
+        cfg = dataclasses.replace(cfg, **QUICK)
     if args.workers is not None:
         cfg = dataclasses.replace(cfg, workers=args.workers)
     exp = env_config_for_map(argparse.Namespace(config=args.config, maps_dir=args.maps_dir))

@@ -47,15 +47,21 @@ def interval(ci: list | None, digits: int = 2) -> str:
     return "[n/a]" if not ci else f"[{num(ci[0], digits)}, {num(ci[1], digits)}]"
 
 
+def _planners(task: dict) -> list[str]:
+    """The task's planners in the paper's order (oracle, H-MARS, MARS, LH-MOA*, then the rest)."""
+    order = list(PLANNER_NAMES)
+    return sorted({e["planner"] for e in task["episodes"]}, key=lambda p: (order.index(p) if p in order else len(order), p))
+
+
 def plot_targets(task: dict, path: str | Path) -> Path:
     """Mines defused per planner and map, mean and 95% CI over seeds (the seeds above the bars)."""
     import numpy as np
 
     rows = task["rows"]
     maps = list(dict.fromkeys(r["map"] for r in rows))
-    planners = list(dict.fromkeys(e["planner"] for e in task["episodes"]))
+    planners = _planners(task)
     by = {(r["map"], r["planner"]): r for r in rows}
-    fig = new_figure((1.8 + 1.3 * len(maps) * len(planners) / 3, 3.8))
+    fig = new_figure((max(5.5, 1.8 + 1.3 * len(maps) * len(planners) / 3), 3.8))
     ax = fig.add_subplot()
     width = 0.8 / len(planners)
     x = np.arange(len(maps))
@@ -74,7 +80,7 @@ def plot_targets(task: dict, path: str | Path) -> Path:
     ax.set_xticklabels(maps, fontsize=8)
     ax.set_ylim(bottom=0)
     ax.set_ylabel(f"mines defused in {task['steps']} steps")
-    ax.set_title("Mines within the time window: mean and 95% CI over seeds (seeds at the foot)", fontsize=9)
+    ax.set_title("Mines defused: mean, 95% CI over seeds (seeds at the foot)", fontsize=8)
     ax.grid(axis="y", alpha=0.3, linewidth=0.5)
     ax.legend(fontsize=7, frameon=False, ncol=len(planners))
     fig.tight_layout()
@@ -116,7 +122,7 @@ def _targets(v: dict, task: dict) -> list[str]:
     text = (f"Mines defused in {task['steps']} steps (compliance {task['compliance']:g}): {_pair(t)}; per map "
             f"{per_map}. Verdict: **{v['verdict']}** (decided by the Wilcoxon p of the pooled pairs). {beside}")
     maps = list(dict.fromkeys(r["map"] for r in task["rows"]))
-    planners = list(dict.fromkeys(e["planner"] for e in task["episodes"]))
+    planners = _planners(task)
     by = {(r["map"], r["planner"]): r for r in task["rows"]}
     lines = ["| planner | " + " | ".join(f"{m}: defused [95% CI] (seeds)" for m in maps) + " | "
              + " | ".join(f"{m}: of the oracle's" for m in maps) + " |",

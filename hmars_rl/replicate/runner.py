@@ -29,6 +29,7 @@ from hmars_rl.config import check, finite_json, fld, to_dict
 from hmars_rl.errors import ConfigError
 from hmars_rl.evaluation.bench_planners import (
     DEFAULT_MAPS,
+    STREET_1024,
     bench_grid,
     make_bench_world,
     plot_planner_times,
@@ -52,6 +53,9 @@ TITLES = {"planners": "4.1 planning time vs states (bench planners)",
           "task": "4.1 mines within the time window (bench task)",
           "guidance": "4.2 the four descriptive types' load (guide --compare)",
           "study": "4.3 the leader-follower study, conditions 1-3 (study)"}
+#: 4.1 time's default maps: bench planners' own, less the 1024 street maps, which do not ship
+#: with the package (a fresh clone runs the default as it is).
+SHIPPED_TIME_MAPS = tuple(m for m in DEFAULT_MAPS if m not in STREET_1024)
 CONFIG_FILE = "replicate_config.json"
 EPISODES_FILE = "task_episodes.jsonl"
 
@@ -60,7 +64,8 @@ EPISODES_FILE = "task_episodes.jsonl"
 class ReplicateConfig:
     """``hmars replicate``: the sizes of the four section-4 comparisons (docs/REPLICATE.md)."""
 
-    planner_maps: list[str] = fld(list(DEFAULT_MAPS), "4.1 time: the maps, of growing size (bench planners' names)")
+    planner_maps: list[str] = fld(list(SHIPPED_TIME_MAPS), "4.1 time: the maps, of growing size (bench planners' "
+                                  "names; the 1024 maps need hmars maps fetch first)")
     time_planners: list[str] = fld(["hmars", "mars", "lhmoa", "greedy"], "4.1 time: the planners timed")
     replans: int = fld(20, "4.1 time: timed replans per map and planner")
     cap_s: float = fld(30.0, "4.1 time: a planner whose replan takes longer is skipped on that map and larger ones")
@@ -105,7 +110,8 @@ class ReplicateConfig:
 #: ``--quick``: every comparison at a size that finishes in minutes (docs/REPLICATE.md gives the
 #: measured time); the intervals are wide, the report says so.
 QUICK = {"planner_maps": ["grid9x5", "random32", "random100", "city200", "Boston_0_256"], "replans": 5,
-         "cap_s": 10.0, "task_maps": ["random32", "random100"], "seeds": 6, "steps": 100, "planner_budget_s": 60.0,
+         "cap_s": 10.0, "task_maps": ["random32", "random100"], "task_planners": ["oracle", "hmars", "mars", "lhmoa"],
+         "seeds": 5, "steps": 100, "planner_budget_s": 60.0,
          "guide_episodes": 6, "guide_steps": 100, "dyads": 6, "study_steps": 120}
 
 
@@ -123,6 +129,12 @@ REPLAN_S: dict[str, tuple[float, float]] = {
     "lawnmower": (0.001, 2e-7), "random": (0.0005, 0.0), "oracle": (0.02, 0.0),
 }
 STEP_S = 0.005  # the simulator and the simulated humans, per step
+#: Seconds of one step of a task-benchmark episode (plan, simulated humans, simulator) as
+#: ``a + b * states`` (results/bench_task.json, load about 2; MARS with the compiled sweep).
+TASK_STEP_S: dict[str, tuple[float, float]] = {
+    "hmars": (0.02, 0.0), "mars": (0.0, 2.2e-5), "lhmoa": (0.09, 0.0), "greedy": (0.03, 7e-7),
+    "lawnmower": (0.01, 1e-7), "random": (0.005, 0.0), "oracle": (0.012, 0.0),
+}
 GUIDE_STEP_S = 0.016  # an H-MARS step with the four heatmap types measured (results/bench_guidance.json)
 STUDY_STEP_S = 0.09  # a study step on Boston_0_256, one worker (results/bench_study.json: 2,006 s, 2 workers)
 
@@ -152,7 +164,8 @@ def expected_seconds(cfg: ReplicateConfig, states: dict[str, int], done: frozens
     t = 0.0
     for m in cfg.task_maps:
         for p in cfg.task_planners:
-            episode = cfg.steps * (STEP_S + _replan_s(p, states[m]))
+            a, b = TASK_STEP_S.get(p, (0.05, 0.0))
+            episode = cfg.steps * (a + b * states[m])
             seeds = min(cfg.seeds, max(1, int(cfg.planner_budget_s * cfg.workers / episode)))
             t += episode * sum((m, p, s) not in held for s in range(seeds))
     out["task"] = t / cfg.workers
@@ -162,6 +175,8 @@ def expected_seconds(cfg: ReplicateConfig, states: dict[str, int], done: frozens
 
 
 def _hours(seconds: float) -> str:
+    if seconds < 90:
+        return f"{seconds:.0f} s"
     return f"{seconds / 60:.0f} min" if seconds < 5400 else f"{seconds / 3600:.1f} h"
 
 
@@ -190,12 +205,17 @@ def _outputs(out: Path, episodes: Path) -> list[Path]:
     return files
 
 
-def prepare_out(out: Path, settings: dict, episodes: Path, overwrite: bool) -> None:
-    """Refuse a finished report (unless ``overwrite``) or a stopped run of other settings; record
-    these settings. ``overwrite`` removes what an earlier run wrote there."""
+def refuse_finished(out: Path, overwrite: bool) -> None:
+    """ConfigError when ``out`` holds a finished report and ``overwrite`` is not given."""
     if (out / "report.md").exists() and not overwrite:
         raise ConfigError(f"--out: {out} already holds a report (report.md); give --overwrite to run it again, "
                           "or another folder")
+
+
+def prepare_out(out: Path, settings: dict, episodes: Path, overwrite: bool) -> None:
+    """Refuse a finished report (unless ``overwrite``) or a stopped run of other settings; record
+    these settings. ``overwrite`` removes what an earlier run wrote there."""
+    refuse_finished(out, overwrite)
     if overwrite:
         for f in _outputs(out, episodes):
             f.unlink(missing_ok=True)
@@ -269,8 +289,9 @@ def run_replicate(cfg: ReplicateConfig, env_config, guidance_config, out: str | 
     study_base = study_base or StudyConfig()
     _study_config(cfg, study_base).validate(guidance_config.step_seconds)
     env_config.validate()
-    states = {m: bench_grid(m, maps_dir)[0].n_free for m in cfg.maps()}  # a missing map fails here, before any work
     out = Path(out)
+    refuse_finished(out, overwrite)
+    states = {m: bench_grid(m, maps_dir)[0].n_free for m in cfg.maps()}  # a missing map fails here, before any work
     episodes = Path(task_episodes) if task_episodes else out / EPISODES_FILE
     settings = {"replicate": to_dict(cfg), "study": to_dict(study_base), "env": to_dict(env_config),
                 "guidance": to_dict(guidance_config),
@@ -284,8 +305,8 @@ def run_replicate(cfg: ReplicateConfig, env_config, guidance_config, out: str | 
     resumed = f"; continuing: {', '.join(sections) or 'no section'} done, {len(held)} task episodes held" \
         if sections or held else ""
     say(f"hmars replicate ({'quick' if quick else 'full'}): expected about {_hours(sum(expected.values()))} on a "
-        f"quiet 2-core machine ({', '.join(f'{k} {_hours(v)}' for k, v in expected.items() if v)}); a loaded "
-        f"machine takes longer{resumed}")
+        f"quiet 2-core machine ({', '.join(f'{k} {_hours(v)}' for k, v in expected.items() if v)}; a busy one "
+        f"takes longer: --quick took 5.5 min at load average 5.5-7.4){resumed}")
     wall = {}
     for i, name in enumerate(SECTIONS):
         if name in sections:
