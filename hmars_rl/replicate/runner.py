@@ -304,9 +304,11 @@ def run_replicate(cfg: ReplicateConfig, env_config, guidance_config, out: str | 
     expected = expected_seconds(cfg, states, frozenset(sections), held)
     resumed = f"; continuing: {', '.join(sections) or 'no section'} done, {len(held)} task episodes held" \
         if sections or held else ""
-    say(f"hmars replicate ({'quick' if quick else 'full'}): expected about {_hours(sum(expected.values()))} on a "
-        f"quiet 2-core machine ({', '.join(f'{k} {_hours(v)}' for k, v in expected.items() if v)}; a busy one "
-        f"takes longer: --quick took 5.5 min at load average 5.5-7.4){resumed}")
+    left = ", ".join(f"{k} {_hours(v)}" for k, v in expected.items() if v)
+    say(f"hmars replicate ({'quick' if quick else 'full'}): " + (
+        f"expected about {_hours(sum(expected.values()))} on a quiet 2-core machine ({left}; a busy one takes "
+        f"longer: --quick took 5.5 min at load average 5.5-7.4)" if left else "every section done: the report only")
+        + resumed)
     wall = {}
     for i, name in enumerate(SECTIONS):
         if name in sections:
