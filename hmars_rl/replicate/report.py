@@ -54,9 +54,7 @@ def _planners(task: dict) -> list[str]:
 
 
 def plot_targets(task: dict, path: str | Path) -> Path:
-    """Mines defused per planner and map, mean and 95% CI over seeds (the seeds above the bars)."""
-    import numpy as np
-
+    """Mines defused per planner and map, mean and 95% CI over seeds (the seeds at the foot of the bars)."""
     rows = task["rows"]
     maps = list(dict.fromkeys(r["map"] for r in rows))
     planners = _planners(task)
