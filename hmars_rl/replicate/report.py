@@ -12,6 +12,8 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
+
 from hmars_rl.guidance.compare import comparison_markdown
 from hmars_rl.guidance.render import new_figure, save_figure
 from hmars_rl.study.stats import study_markdown
