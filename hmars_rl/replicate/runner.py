@@ -123,19 +123,20 @@ def quick_config() -> ReplicateConfig:
 # ------------------------------------------------------------------------------- expected time
 
 #: Seconds of one full replan (2 drones + 2 humans) as ``a + b * states``, measured on this
-#: project's 2-core machine at load 1-4 (results/bench_planners.json, 2026-12-21).
+#: project's 2-core machine at load 1-4 (results/bench_planners.json, 2026-12-21; MARS before
+#: the compiled sweep, so an upper bound).
 REPLAN_S: dict[str, tuple[float, float]] = {
     "hmars": (0.005, 6e-9), "mars": (0.0, 6e-5), "lhmoa": (0.1, 0.0), "greedy": (0.0, 1.4e-6),
     "lawnmower": (0.001, 2e-7), "random": (0.0005, 0.0), "oracle": (0.02, 0.0),
 }
 STEP_S = 0.005  # the simulator and the simulated humans, per step
 #: Seconds of one step of a task-benchmark episode (plan, simulated humans, simulator) as
-#: ``a + b * states`` (results/bench_task.json, load about 2; MARS with the compiled sweep).
+#: ``a + b * states``, measured here at load average 5-6 (2026-12-21, MARS with the compiled sweep).
 TASK_STEP_S: dict[str, tuple[float, float]] = {
-    "hmars": (0.02, 0.0), "mars": (0.0, 2.2e-5), "lhmoa": (0.09, 0.0), "greedy": (0.03, 7e-7),
-    "lawnmower": (0.01, 1e-7), "random": (0.005, 0.0), "oracle": (0.012, 0.0),
+    "hmars": (0.02, 0.0), "mars": (0.02, 1.5e-5), "lhmoa": (0.15, 0.0), "greedy": (0.03, 7e-7),
+    "lawnmower": (0.01, 1e-7), "random": (0.005, 0.0), "oracle": (0.015, 0.0),
 }
-GUIDE_STEP_S = 0.016  # an H-MARS step with the four heatmap types measured (results/bench_guidance.json)
+GUIDE_STEP_S = 0.035  # an H-MARS step with the four heatmap types measured (the --quick run, load 5-7)
 STUDY_STEP_S = 0.09  # a study step on Boston_0_256, one worker (results/bench_study.json: 2,006 s, 2 workers)
 
 
@@ -146,7 +147,7 @@ def _replan_s(planner: str, states: int) -> float:
 
 def expected_seconds(cfg: ReplicateConfig, states: dict[str, int], done: frozenset = frozenset(),
                      held: frozenset = frozenset()) -> dict[str, float]:
-    """Expected seconds of each section still to run on a quiet machine.
+    """Expected seconds of each section still to run (the unit costs above).
 
     :param states: free cells of every map of ``cfg``.
     :param done: sections already written (0 s).
@@ -306,8 +307,8 @@ def run_replicate(cfg: ReplicateConfig, env_config, guidance_config, out: str | 
         if sections or held else ""
     left = ", ".join(f"{k} {_hours(v)}" for k, v in expected.items() if v)
     say(f"hmars replicate ({'quick' if quick else 'full'}): " + (
-        f"expected about {_hours(sum(expected.values()))} on a quiet 2-core machine ({left}; a busy one takes "
-        f"longer: --quick took 5.5 min at load average 5.5-7.4)" if left else "every section done: the report only")
+        f"expected about {_hours(sum(expected.values()))} ({left}; from unit costs measured on a 2-core machine "
+        f"at load 2-6: --quick took 5.5 min at load 5.5-7.4)" if left else "every section done: the report only")
         + resumed)
     wall = {}
     for i, name in enumerate(SECTIONS):
