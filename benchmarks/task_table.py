@@ -4,7 +4,8 @@
 Reads the JSONL that `hmars bench task --episodes FILE` appends to (a run may still be going,
 or have been stopped), summarises it with the benchmark's own `summarise` (mean and 95% Student-t
 CI over seeds; fractions of the oracle on the same seeds) and prints one Markdown row per
-planner: defused mines per map with the seeds behind each, and the median replan time.
+planner: defused mines per map with the seeds behind each, and the median replan time; then
+H-MARS less each other planner on the same (map, seed) with a Wilcoxon test (``paired``).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import math
 from pathlib import Path
 
 from hmars_rl.evaluation.bench_task import EpisodeFile, summarise
+from hmars_rl.replicate.verdicts import paired_planners
 
 
 def cell(row: dict | None, key: str) -> str:
@@ -53,10 +55,19 @@ def main() -> None:
         secs.setdefault((e["map"], e["planner"]), []).append(e["seconds"])
     for (m, p), s in sorted(secs.items()):
         print(f"{m} {p}: {len(s)} episodes, {sum(s) / len(s):.0f} s each on average")
+    # H-MARS against each other planner on the same (map, seed): hmars replicate's test of 4.1.
+    paired = [paired_planners(episodes, "hmars", p) for p in planners if p not in ("hmars", "oracle")] \
+        if "hmars" in planners else []
+    for t in paired:
+        ci = t["diff_ci95"] or [math.nan, math.nan]
+        print(f"hmars - {t['b']}: {t['diff_mean']:.2f} [{ci[0]:.2f}, {ci[1]:.2f}] defused over {t['n']} (map, seed) "
+              f"pairs, Wilcoxon p {t['p']:.3g}; per map " + "; ".join(
+                  f"{m['map']} {m['diff_mean']:.2f} [{m['diff_ci95'][0]:.2f}, {m['diff_ci95'][1]:.2f}] ({m['n']})"
+                  for m in t["per_map"]))
     if args.json:
         args.json.write_text(json.dumps({"benchmark": "targets found within a time budget", "steps": args.steps,
-                                         "compliance": args.compliance, "rows": rows, "episodes": episodes},
-                                        indent=1) + "\n")
+                                         "compliance": args.compliance, "rows": rows, "paired": paired,
+                                         "episodes": episodes}, indent=1) + "\n")
 
 
 if __name__ == "__main__":
