@@ -85,13 +85,18 @@ def test_the_report_states_the_numbers_of_the_section_files(tiny):
         assert f"{t['label']}: {num(t['diff_mean'], 3)} {interval(t['diff_ci95'], 3)} (n {t['n']}" in md
 
 
-def test_every_picture_the_report_names_is_a_png_beside_it(tiny):
+def test_every_picture_the_report_names_is_a_png_beside_it_also_in_its_html(tiny):
     out, report, _ = tiny
     md = (out / "report.md").read_text()
     pictures = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
     assert sorted(pictures) == sorted(report["plots"].values()) and len(pictures) == 5
     for name in pictures:
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    html = (out / "report.html").read_text()
+    assert sorted(re.findall(r'<img alt="[^"]*" src="([^"]+)"', html)) == sorted(pictures)
+    assert html.count("<table>") == md.count("\n|---") >= 6
+    for v in report["hypotheses"]:
+        assert f"<td>{v['id']}</td>" in html and f"<strong>{v['verdict']}</strong>" in html
 
 
 def test_a_stopped_run_continues_and_other_settings_are_refused(tiny, tmp_path):

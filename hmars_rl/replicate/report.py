@@ -12,6 +12,7 @@ import json
 import math
 from pathlib import Path
 
+import markdown
 import numpy as np
 
 from hmars_rl.guidance.compare import comparison_markdown
@@ -205,7 +206,21 @@ def report_markdown(report: dict, sections: dict) -> str:
     return "\n".join(head + body) + "\n"
 
 
+HTML_PAGE = """<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{title}</title>
+<style>body{{font-family:sans-serif;max-width:80em;margin:2em auto;padding:0 1em;line-height:1.45}}
+table{{border-collapse:collapse;font-size:90%}}td,th{{border:1px solid #bbb;padding:2px 6px}}
+img{{max-width:100%}}</style></head><body>
+{body}
+</body></html>
+"""
+
+
 def write_report(report: dict, sections: dict, out: Path) -> None:
-    """``out/report.md`` and ``out/report.json``."""
+    """``out/report.md``, the same as ``out/report.html`` (a browser opens it with its pictures)
+    and ``out/report.json``."""
+    text = report_markdown(report, sections)
     (out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
-    (out / "report.md").write_text(report_markdown(report, sections))
+    (out / "report.md").write_text(text)
+    body = markdown.markdown(text, extensions=["tables"], output_format="html")
+    (out / "report.html").write_text(HTML_PAGE.format(title="H-MARS section 4 in simulation", body=body))

@@ -199,7 +199,8 @@ def _write_json(path: Path, payload: dict) -> None:
 
 def _outputs(out: Path, episodes: Path) -> list[Path]:
     """The files a run writes under ``out`` (what ``overwrite`` removes)."""
-    files = [out / f"{s}.json" for s in SECTIONS] + [out / CONFIG_FILE, out / "report.md", out / "report.json"]
+    files = [out / f"{s}.json" for s in SECTIONS] + [out / CONFIG_FILE, out / "report.md", out / "report.html",
+                                                       out / "report.json"]
     files += list(out.glob("*.png"))
     if episodes.parent == out:
         files.append(episodes)
