@@ -35,7 +35,7 @@ STREET_1024 = ("Berlin_0_1024", "Boston_0_1024", "NewYork_0_1024", "Paris_0_1024
 DEFAULT_MAPS = ("grid9x5", "random32", "random100", "city200") + STREET_256 + STREET_1024
 
 
-def bench_grid(name: str, maps_dir: Optional[str] = None) -> tuple[GridMap, Optional[int]]:
+def bench_grid(name: str, maps_dir: str | None = None) -> tuple[GridMap, int | None]:
     """The grid of a benchmark world and the regions asked of its hierarchy (None: the default):
     the paper's 45-state game, procedural maps, street maps. Cheap (no hierarchy), so a missing
     map is refused (MapError) before any work."""

@@ -75,7 +75,7 @@ def summarise(episodes: list[dict]) -> list[dict]:
     return rows
 
 
-def _finished(pool: Optional[cf.Executor], jobs: list[tuple]):
+def _finished(pool: cf.Executor | None, jobs: list[tuple]):
     """Each job's episode as it finishes. Without a pool (one worker) a job starts only once the
     one before it has been taken (and so recorded): a run stopped after hours keeps every episode
     it finished, where submitting them all first would keep none."""
