@@ -123,10 +123,10 @@ def quick_config() -> ReplicateConfig:
 # ------------------------------------------------------------------------------- expected time
 
 #: Seconds of one full replan (2 drones + 2 humans) as ``a + b * states``, measured on this
-#: project's 2-core machine at load 1-4 (results/bench_planners.json, 2026-12-21; MARS before
-#: the compiled sweep, so an upper bound).
+#: project's 2-core machine at load 1-5 (results/bench_planners.json and
+#: results/replicate_streets/planners.json, 2026-12-21; MARS with the compiled sweep).
 REPLAN_S: dict[str, tuple[float, float]] = {
-    "hmars": (0.005, 6e-9), "mars": (0.0, 6e-5), "lhmoa": (0.1, 0.0), "greedy": (0.0, 1.4e-6),
+    "hmars": (0.005, 6e-9), "mars": (0.0, 1.2e-5), "lhmoa": (0.1, 0.0), "greedy": (0.0, 1.4e-6),
     "lawnmower": (0.001, 2e-7), "random": (0.0005, 0.0), "oracle": (0.02, 0.0),
 }
 STEP_S = 0.005  # the simulator and the simulated humans, per step
@@ -136,8 +136,8 @@ TASK_STEP_S: dict[str, tuple[float, float]] = {
     "hmars": (0.02, 0.0), "mars": (0.02, 1.5e-5), "lhmoa": (0.15, 0.0), "greedy": (0.03, 7e-7),
     "lawnmower": (0.01, 1e-7), "random": (0.005, 0.0), "oracle": (0.015, 0.0),
 }
-GUIDE_STEP_S = 0.035  # an H-MARS step with the four heatmap types measured (the --quick run, load 5-7)
-STUDY_STEP_S = 0.09  # a study step on Boston_0_256, one worker (results/bench_study.json: 2,006 s, 2 workers)
+GUIDE_STEP_S = 0.018  # an H-MARS step with the four heatmap types measured (results/replicate_streets, load 3-5)
+STUDY_STEP_S = 0.025  # a study step on Boston_0_256, one worker (results/replicate_streets: 184 s, 2 workers)
 
 
 def _replan_s(planner: str, states: int) -> float:
@@ -170,8 +170,9 @@ def expected_seconds(cfg: ReplicateConfig, states: dict[str, int], done: frozens
             seeds = min(cfg.seeds, max(1, int(cfg.planner_budget_s * cfg.workers / episode)))
             t += episode * sum((m, p, s) not in held for s in range(seeds))
     out["task"] = t / cfg.workers
-    out["guidance"] = cfg.guide_episodes * cfg.guide_steps * GUIDE_STEP_S + 2e-5 * states[cfg.guide_map]
-    out["study"] = 3 * cfg.dyads * cfg.study_steps * STUDY_STEP_S / min(cfg.workers, 3 * cfg.dyads)
+    out["guidance"] = 10.0 + cfg.guide_episodes * cfg.guide_steps * GUIDE_STEP_S + 2e-5 * states[cfg.guide_map]
+    # 45 s: the workers' start, each loading the map's hierarchy (the --quick run's first round)
+    out["study"] = 45.0 + 3 * cfg.dyads * cfg.study_steps * STUDY_STEP_S / min(cfg.workers, 3 * cfg.dyads)
     return {k: (0.0 if k in done else v) for k, v in out.items()}
 
 
@@ -309,7 +310,7 @@ def run_replicate(cfg: ReplicateConfig, env_config, guidance_config, out: str | 
     left = ", ".join(f"{k} {_hours(v)}" for k, v in expected.items() if v)
     say(f"hmars replicate ({'quick' if quick else 'full'}): " + (
         f"expected about {_hours(sum(expected.values()))} ({left}; from unit costs measured on a 2-core machine "
-        f"at load 2-6: --quick took 5.5 min at load 5.5-7.4)" if left else "every section done: the report only")
+        f"at load 2-6, slower when it is busier)" if left else "every section done: the report only")
         + resumed)
     wall = {}
     for i, name in enumerate(SECTIONS):
