@@ -18,6 +18,7 @@ Every loop is bounded. Targets (issue 30): p95 <= 20 ms at 1 session, <= 50 ms a
 growth <= 5 %, no dropped tick; resume at the last logged tick, nothing lost.
 
     python benchmarks/service_latency.py --json results/service_latency.json
+    python benchmarks/service_latency.py --parts latency --baseline-root ../main_checkout   # before / after
 """
 
 from __future__ import annotations
@@ -49,11 +50,12 @@ MAP = "Boston_0_256"
 PROCESSES = False  # --processes: the sessions in worker processes
 
 
-def start_service(log_dir: str, workers: int, timeout_s: float = 300.0) -> tuple[subprocess.Popen, int]:
+def start_service(log_dir: str, workers: int, timeout_s: float = 300.0, root: Path = ROOT) -> tuple[subprocess.Popen, int]:
+    """``hmars serve`` of the checkout ``root`` (its own code: ``--baseline-root`` runs another)."""
     cmd = [sys.executable, "-m", "hmars_rl.cli", "serve", "--port", "0", "--log-dir", log_dir,
            "--workers", str(workers)] + (["--processes"] if PROCESSES else [])
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env={**os.environ, "PYTHONPATH": str(ROOT)})
+    proc = subprocess.Popen(cmd, cwd=root, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env={**os.environ, "PYTHONPATH": str(root)})
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         line = proc.stdout.readline()
@@ -173,8 +175,8 @@ def in_process(ticks: int) -> dict:
     return percentiles(times)
 
 
-def latency(args, url: str, free: dict) -> dict:
-    out = {"in_process_tick": in_process(args.ticks // 2)}
+def latency(args, url: str, free: dict, with_in_process: bool = True) -> dict:
+    out = {"in_process_tick": in_process(args.ticks // 2)} if with_in_process else {}
     warm = run_players(url, 1, 20, 0.0, 900, free, "warm")
     warm[0].client.close()
     p = run_players(url, 1, args.ticks, 0.0, 1, free, "one")
@@ -279,6 +281,8 @@ def main() -> int:
     ap.add_argument("--processes", action="store_true", help="the service's sessions in worker processes")
     ap.add_argument("--parts", default="latency,soak,kill", help="which parts to run (comma-separated)")
     ap.add_argument("--soak-steps", type=int, default=100, help="max_steps of the soak's sessions (each end: close, open anew)")
+    ap.add_argument("--baseline-root", default=None,
+                    help="another checkout (e.g. a git worktree of main): its service's latency first, in the same run")
     ap.add_argument("--json", default="results/service_latency.json")
     args = ap.parse_args()
     global PROCESSES
@@ -288,6 +292,16 @@ def main() -> int:
                     "backend": "processes" if args.processes else "threads",
                     "cpus": os.cpu_count(), "load_before": os.getloadavg()}
     with tempfile.TemporaryDirectory() as tmp:
+        if args.baseline_root and "latency" in args.parts.split(","):
+            # The same latency runs against the other checkout's service first, at the same load.
+            proc, port = start_service(str(Path(tmp) / "base_logs"), args.workers, root=Path(args.baseline_root))
+            try:
+                result["latency_baseline"] = latency(args, f"ws://127.0.0.1:{port}", free, with_in_process=False)
+                print(json.dumps({"baseline": result["latency_baseline"]}, indent=1), flush=True)
+            finally:
+                proc.terminate()
+                proc.wait(30)
+            result["baseline_root"] = str(args.baseline_root)
         proc, port = start_service(str(Path(tmp) / "logs"), args.workers)
         url = f"ws://127.0.0.1:{port}"
         parts = set(args.parts.split(","))
@@ -305,6 +319,11 @@ def main() -> int:
             result["kill_restart"] = kill_and_resume(args, str(Path(tmp) / "kill_logs"), free)
             print(json.dumps(result["kill_restart"], indent=1), flush=True)
     result["load_after"] = os.getloadavg()
+    if "latency_baseline" in result and "latency" in result:
+        result["ratio_to_baseline"] = {
+            row: {q: result["latency"][row][q] / base[q] for q in ("p50_ms", "p95_ms")}
+            for row, base in result["latency_baseline"].items()}
+        print(json.dumps({"ratio_to_baseline": result["ratio_to_baseline"]}, indent=1))
     lat, soaked, kill = result.get("latency"), result.get("soak"), result.get("kill_restart")
     result["targets"] = {
         "p95_1_session_le_20ms": lat["1_session"]["p95_ms"] <= 20.0 if lat else None,

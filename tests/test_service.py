@@ -5,6 +5,7 @@ the protocol's schemas. Every service here listens on an ephemeral loopback port
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import threading
 from pathlib import Path
@@ -23,6 +24,7 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus  # noqa: E402
 from hmars_rl.cli.main import main as cli_main  # noqa: E402
 from hmars_rl.envs.config import EnvConfig, TargetConfig  # noqa: E402
 from hmars_rl.envs.core import SearchCore  # noqa: E402
+from hmars_rl.experiment import load_config  # noqa: E402
 from hmars_rl.guidance.config import GuidanceConfig  # noqa: E402
 from hmars_rl.guidance.message import message_schema  # noqa: E402
 from hmars_rl.guidance.streams import TeamGuidance  # noqa: E402
@@ -433,3 +435,44 @@ def test_cli_writes_the_schemas_and_refuses_a_bad_port(tmp_path, capsys):
     assert json.loads((tmp_path / "service_client.schema.json").read_text()) == client_schema()
     assert cli_main(["serve", "--port", "70000", "--log-dir", str(tmp_path / "l")]) == 2
     assert "--port" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------ speed-ups change no answer
+
+#: sha256 of the log :func:`boston_log` writes, as main wrote it at 2e4d5bd (before the second
+#: round of issue 30 made the tick faster): 50 ticks and a configure of a seed-3 H-MARS session
+#: on Boston_0_256, 2 drones and 2 humans of compliance 0.9, one with the state-PMF heatmap (4096
+#: cells a message). A change meant to alter the answers updates it; a speed-up must not.
+BOSTON_LOG_SHA256 = "07e10aaadabd9a474535da4b3dfdd683d80c6cdbe1b39a1dee6ec90c7b3aba6e"
+
+
+def boston_log(log_dir: Path, cache_dir: Path, ticks: int = 50) -> bytes:
+    exp = load_config()
+    env = dataclasses.replace(exp.env, hierarchy=dataclasses.replace(exp.env.hierarchy, cache_dir=str(cache_dir)))
+    store = SessionStore(log_dir, False, env, exp.guidance)
+    store.open(CLIENT_ADAPTER.validate_python({
+        "type": "open", "session": "d", "map": {"name": "Boston_0_256"}, "team": {"drones": 2, "humans": 2},
+        "planner": "hmars", "seed": 3, "max_steps": 300,
+        "streams": [{"human": "human_1", "modality": "descriptive", "heatmap": 1}]}))
+    session = store.sessions["d"][0]
+    humans = {n: GuidedHuman(0.9, seed=10 + i) for i, n in enumerate(["human_0", "human_1"])}
+    free = session.world.grid.free
+    for k in range(ticks):
+        if k == ticks // 2:
+            store.apply("d", CLIENT_ADAPTER.validate_python({"type": "configure", "session": "d", "human": "human_0",
+                                                             "heatmap": 2, "modality": "dynamic"}))
+        where = {a["name"]: a["position"] for a in session.state()["agents"]}
+        moves = {n: h.act_on_message(session.guidance[n], where[n], free, session.config.map.connectivity,
+                                     session.core.defuse_action) for n, h in humans.items()}
+        store.apply("d", CLIENT_ADAPTER.validate_python({"type": "tick", "session": "d", "t": session.t,
+                                                         "humans": moves}))
+    store.apply("d", CLIENT_ADAPTER.validate_python({"type": "close", "session": "d"}))
+    return (log_dir / "d.jsonl").read_bytes()
+
+
+def test_a_fixed_seed_boston_session_logs_byte_for_byte_what_it_logged_before_the_speed_ups(tmp_path):
+    log = boston_log(tmp_path / "logs", tmp_path / "cache")
+    lines = log.decode().splitlines()
+    assert len(lines) == 1 + 50 + 1 + 1  # open, the ticks, the configure, close
+    assert json.loads(lines[-2])["reply"]["t"] == 50
+    assert hashlib.sha256(log).hexdigest() == BOSTON_LOG_SHA256

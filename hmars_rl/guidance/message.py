@@ -70,9 +70,10 @@ def heatmap_entry(world: World, hm: Heatmap, *, max_items: int, digits: int) -> 
     }
     if hm.kind == "cells":
         rc = world.grid.cells[hm.items[keep]]
-        entry["cells"] = [[int(r), int(c), float(v)] for (r, c), v in zip(rc.tolist(), values.tolist())]
+        # tolist() gives Python ints and floats already; the rows are built without per-item calls.
+        entry["cells"] = [[r, c, v] for (r, c), v in zip(rc.tolist(), values.tolist())]
     else:
-        entry["regions"] = [[int(k), float(v)] for k, v in zip(hm.items[keep].tolist(), values.tolist())]
+        entry["regions"] = [[k, v] for k, v in zip(hm.items[keep].tolist(), values.tolist())]
     return entry
 
 

@@ -87,7 +87,9 @@ Fast flyers choose their move as in MARS (:func:`~hmars_rl.planning.mars.choose_
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import threading
 import weakref
 from typing import Any, Mapping, Optional, Union
 
@@ -166,12 +168,18 @@ class HierarchyTables:
         region; ``None`` at the top.
     """
 
+    #: Route cell graphs kept (:meth:`route_graph`), the most recently used; one of a few thousand
+    #: cells is some 100 kB.
+    ROUTE_GRAPHS = 256
+
     def __init__(self, world: World):
         levels = world.hierarchy.levels
         cells = world.grid.cells.astype(np.float64)
         self.levels = levels
         self.cells_order, self.cells_indptr, self.children, self._graphs = [], [], [], []
         self._pred: list[dict[int, np.ndarray]] = []
+        self._route_graphs: collections.OrderedDict[tuple[int, int], tuple] = collections.OrderedDict()
+        self._route_lock = threading.Lock()  # sessions of the service share a world's tables across threads
         self._ancestor: list[Optional[np.ndarray]] = [None] * len(levels)
         for l, lv in enumerate(levels):
             order = np.argsort(lv.region_of_cell, kind="stable").astype(np.int64)
@@ -223,6 +231,33 @@ class HierarchyTables:
                 return None
             chain.append(p)
         return chain[::-1]
+
+    def route_graph(self, src: int, dst: int, table: np.ndarray,
+                    scratch: np.ndarray | None) -> tuple[np.ndarray, sp.csr_matrix] | None:
+        """The free indices of the finest regions on the route ``src -> dst`` (:meth:`route`, in
+        route order) and the directed graph of moves among them (local ids), or ``None`` without a
+        route. Built once per pair: H-MARS asks for the same few routes step after step."""
+        key = (src, dst)
+        with self._route_lock:
+            if key in self._route_graphs:
+                self._route_graphs.move_to_end(key)
+                return self._route_graphs[key]
+        fl = len(self.levels) - 1
+        route = self.route(fl, src, dst)
+        if route is None:
+            found = None
+        else:
+            ids = np.concatenate([self.region_cells(fl, k) for k in route])
+            nb = sub_table(table, ids, scratch)[:, 1:]
+            valid = nb != np.arange(ids.size, dtype=np.int64)[:, None]
+            indptr = np.concatenate([[0], np.cumsum(valid.sum(1))])
+            indices = nb[valid]
+            found = (ids, sp.csr_matrix((np.ones(indices.size), indices, indptr), shape=(ids.size, ids.size)))
+        with self._route_lock:
+            self._route_graphs[key] = found
+            while len(self._route_graphs) > self.ROUTE_GRAPHS:
+                self._route_graphs.popitem(last=False)
+        return found
 
 
 #: The cached :class:`HierarchyTables` of a world.
@@ -701,27 +736,19 @@ class _Call:
         else:
             kids = self.ht.descendants(l, dst)
             goal = int(kids[np.argmin(self.levels[fl].travel[here, kids])])
-        route = self.ht.route(fl, here, goal)
-        if route is not None:
-            ids = np.concatenate([self.ht.region_cells(fl, k) for k in route])
-            found = self._bfs_to_region(ids, int(np.flatnonzero(ids == start)[0]), l, dst, landing)
+        routed = self.ht.route_graph(here, goal, self.tables.table, self.tables.scratch)
+        if routed is not None:
+            ids, graph = routed
+            found = self._bfs_to_region(ids, graph, int(np.flatnonzero(ids == start)[0]), l, dst, landing)
             if found is not None:
                 return found
-        return self._bfs_to_region(None, start, l, dst, landing)
+        return self._bfs_to_region(None, self.grid.graph, start, l, dst, landing)
 
-    def _bfs_to_region(self, ids: Optional[np.ndarray], s: int, l: int, dst: int,
-                       landing: Optional[tuple[np.ndarray, int]] = None) -> Optional[np.ndarray]:
-        if ids is None:  # the whole map
-            graph = self.grid.graph
-            in_dst = self.regions[l] == dst
-        else:
-            local = sub_table(self.tables.table, ids, self.tables.scratch)
-            nb = local[:, 1:]
-            valid = nb != np.arange(ids.size, dtype=np.int64)[:, None]
-            indptr = np.concatenate([[0], np.cumsum(valid.sum(1))])
-            indices = nb[valid]
-            graph = sp.csr_matrix((np.ones(indices.size), indices, indptr), shape=(ids.size, ids.size))
-            in_dst = self.regions[l][ids] == dst
+    def _bfs_to_region(self, ids: np.ndarray | None, graph: sp.csr_matrix, s: int, l: int, dst: int,
+                       landing: tuple[np.ndarray, int] | None = None) -> np.ndarray | None:
+        """The path from local cell ``s`` of ``graph`` (over the free cells ``ids``; ``None``: the
+        whole map) to the first cell of level-``l`` region ``dst`` breadth-first search reaches."""
+        in_dst = self.regions[l] == dst if ids is None else self.regions[l][ids] == dst
         order, pred = breadth_first_order(graph, s, directed=True, return_predecessors=True)
         hit = order[in_dst[order]]
         if landing is not None and hit.size:

@@ -32,6 +32,11 @@ def canonical(payload: Any) -> str:
     return json.dumps(payload, sort_keys=True, separators=(",", ":"))
 
 
+def compact(payload: Any) -> str:
+    """The JSON text of a reply as the service sends it and logs it (no spaces)."""
+    return json.dumps(payload, separators=(",", ":"))
+
+
 class SessionLog:
     """Appends a session's lines to ``path`` (created; an existing log is continued).
 
@@ -45,8 +50,10 @@ class SessionLog:
         self.fsync = fsync
         self._f = self.path.open("a", encoding="utf-8")
 
-    def write(self, kind: str, request: Optional[dict], reply: Optional[dict]) -> None:
-        self._f.write(json.dumps({"kind": kind, "request": request, "reply": reply}, separators=(",", ":")) + "\n")
+    def write(self, kind: str, request: Optional[dict], reply_text: str) -> None:
+        """Append the line of ``request`` and its reply, given as the :func:`compact` text that
+        is sent (serialised once: the reply with a heatmap is most of a tick's JSON work)."""
+        self._f.write(f'{{"kind":{compact(kind)},"request":{compact(request)},"reply":{reply_text}}}\n')
         self._f.flush()
         if self.fsync:
             os.fsync(self._f.fileno())

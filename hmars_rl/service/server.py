@@ -45,6 +45,7 @@ from websockets.exceptions import ConnectionClosed
 from hmars_rl.config import check, fld
 from hmars_rl.envs.config import EnvConfig
 from hmars_rl.guidance.config import GuidanceConfig
+from hmars_rl.service.log import compact
 from hmars_rl.service.protocol import CLIENT_ADAPTER, OpenMessage
 from hmars_rl.service.session import Session
 from hmars_rl.service.workers import ProcessWorkers, SessionStore, ThreadWorkers
@@ -149,8 +150,13 @@ class Service:
             self.resumed, self.resume_errors = await self.workers.resume(paths)
             self.locks.update({sid: asyncio.Lock() for sid in self.resumed})
 
-    async def dispatch(self, raw: Any) -> dict:
-        """The reply to one raw WebSocket message (never raises)."""
+    async def dispatch(self, raw: Any) -> str:
+        """The reply to one raw WebSocket message, as JSON text (never raises)."""
+        reply = await self.reply(raw)
+        return reply if isinstance(reply, str) else compact(reply)
+
+    async def reply(self, raw: Any) -> str | dict:
+        """The reply to one raw message: a session's text (serialised in its worker), or an error."""
         if isinstance(raw, bytes):
             try:
                 raw = raw.decode("utf-8")
@@ -220,7 +226,7 @@ class Service:
         async def answer(raw: Any) -> None:
             reply = await self.dispatch(raw)
             with contextlib.suppress(ConnectionClosed):
-                await ws.send(json.dumps(reply, separators=(",", ":")))
+                await ws.send(reply)
 
         try:
             async for raw in ws:

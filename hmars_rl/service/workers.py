@@ -27,11 +27,12 @@ import torch
 from hmars_rl.envs.config import EnvConfig
 from hmars_rl.errors import HmarsError
 from hmars_rl.guidance.config import GuidanceConfig
-from hmars_rl.service.log import ReplayError, SessionLog, replay
+from hmars_rl.service.log import ReplayError, SessionLog, compact, replay
 from hmars_rl.service.protocol import OpenMessage
 from hmars_rl.service.session import Session, SessionError, WorldCache
 
-#: What a store call gives back: ("ok", reply) or ("error", code, message).
+#: What a store call gives back: ("ok", reply) or ("error", code, message); the reply of
+#: ``open`` and ``apply`` is its JSON text (what is sent and logged).
 Outcome = tuple
 
 
@@ -51,32 +52,34 @@ class SessionStore:
     def open_session(self, request: OpenMessage) -> Session:
         return Session(request, self.env_config, self.guidance, self.worlds)
 
-    def open(self, msg: OpenMessage) -> dict:
-        """A new session (``msg.session`` set) and its log's first line; the ``opened`` reply."""
+    def open(self, msg: OpenMessage) -> str:
+        """A new session (``msg.session`` set) and its log's first line; the ``opened`` reply's text."""
         session = self.open_session(msg)
         log = SessionLog(self.log_dir / f"{msg.session}.jsonl", self.fsync)
-        log.write("open", msg.model_dump(mode="json"), session.last_reply)
+        text = compact(session.last_reply)
+        log.write("open", msg.model_dump(mode="json"), text)
         self.sessions[session.id] = (session, log)
-        return session.last_reply
+        return text
 
-    def apply(self, sid: str, msg: Any) -> dict:
-        """One message of an open session; its line is logged before the reply is returned."""
+    def apply(self, sid: str, msg: Any) -> str:
+        """One message of an open session, the reply's text; its line is logged before it is returned."""
         if sid not in self.sessions:
             raise SessionError("unknown_session", f"session: no open session {sid!r}")
         session, log = self.sessions[sid]
         if msg.type == "resume":
-            return session.resumed(msg.id)
+            return compact(session.resumed(msg.id))
         if msg.type == "close":
-            reply = {"type": "closed", "id": msg.id, "session": sid, "t": session.t}
+            text = compact({"type": "closed", "id": msg.id, "session": sid, "t": session.t})
             session.closed = True
-            log.write("close", msg.model_dump(mode="json"), reply)
+            log.write("close", msg.model_dump(mode="json"), text)
             log.close()
             del self.sessions[sid]
-            return reply
+            return text
         reply = session.configure(msg) if msg.type == "configure" else session.tick(msg)
+        text = compact(reply)
         if not reply.get("replayed"):
-            log.write(msg.type, msg.model_dump(mode="json"), reply)
-        return reply
+            log.write(msg.type, msg.model_dump(mode="json"), text)
+        return text
 
     def resume(self, paths: list[str]) -> tuple[dict[str, int], dict[str, str]]:
         """Replay the logs ``paths``; the sessions resumed (lines replayed) and the logs that failed."""
