@@ -18,7 +18,7 @@ Every loop is bounded. Targets (issue 30): p95 <= 20 ms at 1 session, <= 50 ms a
 growth <= 5 %, no dropped tick; resume at the last logged tick, nothing lost.
 
     python benchmarks/service_latency.py --json results/service_latency.json
-    python benchmarks/service_latency.py --parts latency --baseline-root ../main_checkout   # before / after
+    python benchmarks/service_latency.py --parts latency --baseline-root ../main_checkout   # main, this, main
 """
 
 from __future__ import annotations
@@ -291,17 +291,22 @@ def main() -> int:
     result: dict = {"map": MAP, "team": "2 drones + 2 humans", "planner": "hmars", "workers": args.workers,
                     "backend": "processes" if args.processes else "threads",
                     "cpus": os.cpu_count(), "load_before": os.getloadavg()}
+    compare = bool(args.baseline_root) and "latency" in args.parts.split(",")
+
+    def baseline(key: str, tmp: str) -> None:
+        """The latency runs against the other checkout's service, at the load of the moment."""
+        proc, port = start_service(str(Path(tmp) / key), args.workers, root=Path(args.baseline_root))
+        try:
+            result[key] = latency(args, f"ws://127.0.0.1:{port}", free, with_in_process=False)
+            print(json.dumps({key: result[key]}, indent=1), flush=True)
+        finally:
+            proc.terminate()
+            proc.wait(30)
+
     with tempfile.TemporaryDirectory() as tmp:
-        if args.baseline_root and "latency" in args.parts.split(","):
-            # The same latency runs against the other checkout's service first, at the same load.
-            proc, port = start_service(str(Path(tmp) / "base_logs"), args.workers, root=Path(args.baseline_root))
-            try:
-                result["latency_baseline"] = latency(args, f"ws://127.0.0.1:{port}", free, with_in_process=False)
-                print(json.dumps({"baseline": result["latency_baseline"]}, indent=1), flush=True)
-            finally:
-                proc.terminate()
-                proc.wait(30)
+        if compare:  # baseline, this checkout, baseline again: a drift of the load shows as two baselines apart
             result["baseline_root"] = str(args.baseline_root)
+            baseline("latency_baseline", tmp)
         proc, port = start_service(str(Path(tmp) / "logs"), args.workers)
         url = f"ws://127.0.0.1:{port}"
         parts = set(args.parts.split(","))
@@ -315,13 +320,16 @@ def main() -> int:
         finally:
             proc.terminate()
             proc.wait(30)
+        if compare:
+            baseline("latency_baseline_after", tmp)
         if "kill" in parts:
             result["kill_restart"] = kill_and_resume(args, str(Path(tmp) / "kill_logs"), free)
             print(json.dumps(result["kill_restart"], indent=1), flush=True)
     result["load_after"] = os.getloadavg()
-    if "latency_baseline" in result and "latency" in result:
+    if compare:  # against the mean of the two baselines
         result["ratio_to_baseline"] = {
-            row: {q: result["latency"][row][q] / base[q] for q in ("p50_ms", "p95_ms")}
+            row: {q: 2 * result["latency"][row][q] / (base[q] + result["latency_baseline_after"][row][q])
+                  for q in ("p50_ms", "p95_ms")}
             for row, base in result["latency_baseline"].items()}
         print(json.dumps({"ratio_to_baseline": result["ratio_to_baseline"]}, indent=1))
     lat, soaked, kill = result.get("latency"), result.get("soak"), result.get("kill_restart")
