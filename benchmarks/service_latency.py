@@ -34,6 +34,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -76,6 +77,16 @@ def rss_mb(pid: int) -> float:
         for line in Path(f"/proc/{p}/status").read_text().splitlines():
             if line.startswith("VmRSS:"):
                 total += int(line.split()[1]) / 1024.0
+    return total
+
+
+def cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) process ``pid`` and its children (the worker processes) used
+    so far: the service's own work per tick, which the machine's load does not stretch."""
+    total = 0.0
+    for p in [pid] + [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]:
+        fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
+        total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
     return total
 
 
@@ -135,8 +146,12 @@ def percentiles(xs: list[float]) -> dict:
             "max_ms": float(a.max()), "mean_ms": float(a.mean())}
 
 
-def run_players(url: str, n: int, ticks: int, pace_s: float, seed: int, free_cache: dict, prefix: str) -> list[Player]:
+def run_players(url: str, n: int, ticks: int, pace_s: float, seed: int, free_cache: dict, prefix: str,
+                pid: Optional[int] = None) -> tuple[list[Player], Optional[float]]:
+    """``n`` players of ``ticks`` ticks each, and the CPU seconds service ``pid`` spent on the
+    ticks (their sessions opened before the count starts; None without ``pid``)."""
     players = [Player(url, f"{prefix}{i}", seed + i, free_cache) for i in range(n)]
+    cpu0 = cpu_s(pid) if pid else None
 
     def loop(p: Player) -> None:
         for k in range(ticks):
@@ -150,7 +165,7 @@ def run_players(url: str, n: int, ticks: int, pace_s: float, seed: int, free_cac
         th.start()
     for th in threads:
         th.join(600)
-    return players
+    return players, (cpu_s(pid) - cpu0 if pid else None)
 
 
 def in_process(ticks: int) -> dict:
@@ -161,7 +176,7 @@ def in_process(ticks: int) -> dict:
     s = store.open_session(CLIENT_ADAPTER.validate_python({**open_message("local", 1), "session": "local"}))
     humans = {n: GuidedHuman(0.9, seed=10 + i) for i, n in enumerate(["human_0", "human_1"])}
     free = s.world.grid.free
-    times = []
+    times, cpu = [], 0.0
     for _ in range(ticks):
         if s.over:
             break
@@ -169,23 +184,27 @@ def in_process(ticks: int) -> dict:
         moves = {n: h.act_on_message(s.guidance[n], where[n], free, s.config.map.connectivity, s.core.defuse_action)
                  for n, h in humans.items()}
         msg = CLIENT_ADAPTER.validate_python({"type": "tick", "session": "local", "t": s.t, "humans": moves})
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         s.tick(msg)
         times.append(time.perf_counter() - t0)
-    return percentiles(times)
+        cpu += time.thread_time() - c0
+    return percentiles(times) | {"cpu_ms_per_tick": 1000 * cpu / len(times)}
 
 
-def latency(args, url: str, free: dict, with_in_process: bool = True) -> dict:
+def latency(args, url: str, free: dict, pid: int, with_in_process: bool = True) -> dict:
+    """The round trips (and the service's CPU ms per tick, ``cpu_ms_per_tick``) of each run."""
     out = {"in_process_tick": in_process(args.ticks // 2)} if with_in_process else {}
-    warm = run_players(url, 1, 20, 0.0, 900, free, "warm")
+    warm, _ = run_players(url, 1, 20, 0.0, 900, free, "warm")
     warm[0].client.close()
-    p = run_players(url, 1, args.ticks, 0.0, 1, free, "one")
-    out["1_session"] = percentiles(p[0].round_trip_s) | {"errors": p[0].errors}
+    p, cpu = run_players(url, 1, args.ticks, 0.0, 1, free, "one", pid)
+    out["1_session"] = percentiles(p[0].round_trip_s) | {"errors": p[0].errors,
+                                                        "cpu_ms_per_tick": 1000 * cpu / len(p[0].round_trip_s)}
     p[0].client.close()
     for mode, pace in (("back_to_back", 0.0), ("paced", args.pace_ms / 1000)):
-        ps = run_players(url, 8, args.ticks // 2, pace, 100 if mode == "paced" else 10, free, f"{mode[:4]}8-")
+        ps, cpu = run_players(url, 8, args.ticks // 2, pace, 100 if mode == "paced" else 10, free, f"{mode[:4]}8-", pid)
+        n = sum(len(q.round_trip_s) for q in ps)
         out[f"8_sessions_{mode}"] = percentiles([x for q in ps for x in q.round_trip_s]) | {
-            "errors": sum(q.errors for q in ps), "pace_ms": pace * 1000,
+            "errors": sum(q.errors for q in ps), "pace_ms": pace * 1000, "cpu_ms_per_tick": 1000 * cpu / n,
             "per_session_p95_ms": [percentiles(q.round_trip_s)["p95_ms"] for q in ps]}
         for q in ps:
             q.client.close()
@@ -297,7 +316,7 @@ def main() -> int:
         """The latency runs against the other checkout's service, at the load of the moment."""
         proc, port = start_service(str(Path(tmp) / key), args.workers, root=Path(args.baseline_root))
         try:
-            result[key] = latency(args, f"ws://127.0.0.1:{port}", free, with_in_process=False)
+            result[key] = latency(args, f"ws://127.0.0.1:{port}", free, proc.pid, with_in_process=False)
             print(json.dumps({key: result[key]}, indent=1), flush=True)
         finally:
             proc.terminate()
@@ -312,7 +331,7 @@ def main() -> int:
         parts = set(args.parts.split(","))
         try:
             if "latency" in parts:
-                result["latency"] = latency(args, url, free)
+                result["latency"] = latency(args, url, free, proc.pid)
                 print(json.dumps(result["latency"], indent=1), flush=True)
             if "soak" in parts:
                 result["soak"] = soak(args, url, proc.pid, free)
@@ -329,7 +348,7 @@ def main() -> int:
     if compare:  # against the mean of the two baselines
         result["ratio_to_baseline"] = {
             row: {q: 2 * result["latency"][row][q] / (base[q] + result["latency_baseline_after"][row][q])
-                  for q in ("p50_ms", "p95_ms")}
+                  for q in ("p50_ms", "p95_ms", "cpu_ms_per_tick")}
             for row, base in result["latency_baseline"].items()}
         print(json.dumps({"ratio_to_baseline": result["ratio_to_baseline"]}, indent=1))
     lat, soaked, kill = result.get("latency"), result.get("soak"), result.get("kill_restart")
