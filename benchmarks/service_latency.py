@@ -49,6 +49,7 @@ MAP = "Boston_0_256"
 
 
 PROCESSES = False  # --processes: the sessions in worker processes
+OPEN_EXTRA: dict = {}  # --heatmap, --heatmap-encoding: the sessions' streams and encoding
 
 
 def start_service(log_dir: str, workers: int, timeout_s: float = 300.0, root: Path = ROOT) -> tuple[subprocess.Popen, int]:
@@ -92,7 +93,7 @@ def cpu_s(pid: int) -> float:
 
 def open_message(session: str, seed: int, max_steps: int = 300) -> dict:
     return {"type": "open", "session": session, "map": {"name": MAP}, "team": {"drones": 2, "humans": 2},
-            "planner": "hmars", "seed": seed, "max_steps": max_steps}
+            "planner": "hmars", "seed": seed, "max_steps": max_steps, **OPEN_EXTRA}
 
 
 class Player:
@@ -302,12 +303,19 @@ def main() -> int:
     ap.add_argument("--soak-steps", type=int, default=100, help="max_steps of the soak's sessions (each end: close, open anew)")
     ap.add_argument("--baseline-root", default=None,
                     help="another checkout (e.g. a git worktree of main): its service's latency first, in the same run")
+    ap.add_argument("--heatmap", type=int, default=None, help="both humans' heatmap type (1 state PMF: 4096 cells a message)")
+    ap.add_argument("--heatmap-encoding", choices=("json", "packed"), default=None, help="the sessions' heatmap encoding")
     ap.add_argument("--json", default="results/service_latency.json")
     args = ap.parse_args()
     global PROCESSES
     PROCESSES = args.processes
+    if args.heatmap is not None:
+        OPEN_EXTRA["streams"] = [{"human": h, "heatmap": args.heatmap} for h in ("human_0", "human_1")]
+    if args.heatmap_encoding is not None:
+        OPEN_EXTRA["heatmap_encoding"] = args.heatmap_encoding
     free: dict = {}
     result: dict = {"map": MAP, "team": "2 drones + 2 humans", "planner": "hmars", "workers": args.workers,
+                    "open_extra": OPEN_EXTRA,
                     "backend": "processes" if args.processes else "threads",
                     "cpus": os.cpu_count(), "load_before": os.getloadavg()}
     compare = bool(args.baseline_root) and "latency" in args.parts.split(",")

@@ -23,7 +23,7 @@ from hmars_rl.rollout.episode import run_episode
 from hmars_rl.guidance.compare import comparison_markdown, run_guidance_comparison
 from hmars_rl.guidance.config import GuidanceConfig
 from hmars_rl.guidance.heatmap import build_heatmap, disc_cells, resolve_type, shown_entropy_bits, shows_target
-from hmars_rl.guidance.message import SCHEMA_VERSION, heading_deg, message_schema, round_sig, validate_message
+from hmars_rl.guidance.message import PACKED_SCHEMA_VERSION, SCHEMA_VERSION, heading_deg, message_schema, round_sig, validate_message
 from hmars_rl.guidance.minimap import HIDDEN_RGB, for_gif, minimap, pmf_scale, stream_frame
 from hmars_rl.guidance.render import BELIEF_OBSTACLE_RGB
 from hmars_rl.guidance.stability import Stabiliser
@@ -295,7 +295,7 @@ def test_docs_schema_is_the_code_schema():
     written = json.loads((DOCS / "guidance_message.schema.json").read_text())
     assert written == message_schema()
     Draft202012Validator.check_schema(written)
-    assert written["properties"]["schema_version"]["const"] == SCHEMA_VERSION
+    assert written["properties"]["schema_version"]["enum"] == [SCHEMA_VERSION, PACKED_SCHEMA_VERSION]
 
 
 def test_every_message_of_an_episode_validates(episode):

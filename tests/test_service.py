@@ -30,7 +30,7 @@ from hmars_rl.guidance.message import message_schema  # noqa: E402
 from hmars_rl.guidance.streams import TeamGuidance  # noqa: E402
 from hmars_rl.rollout.episode import make_episode, run_episode  # noqa: E402
 from hmars_rl.service.analysis import analyse_log  # noqa: E402
-from hmars_rl.service.client import GuidedHuman, ServiceClient, play_episode  # noqa: E402
+from hmars_rl.service.client import GuidedHuman, ServiceClient, play_episode, unpack_heatmap  # noqa: E402
 from hmars_rl.service.log import canonical, replay  # noqa: E402
 from hmars_rl.service.protocol import CLIENT_ADAPTER, client_schema, server_schema  # noqa: E402
 from hmars_rl.service.server import (  # noqa: E402
@@ -246,6 +246,42 @@ def test_modality_and_heatmap_change_mid_session(env):
     with pytest.raises(SessionError, match="not a human of this session"):
         session.configure(CLIENT_ADAPTER.validate_python(
             {"type": "configure", "session": "c", "human": "human_7", "modality": "both"}))
+
+
+def test_a_packed_session_sends_the_json_sessions_heatmaps_as_base64(env):
+    """heatmap_encoding packed: the same episode, each heatmap's entries as base64 arrays that
+    decode to the JSON form's (values as float32), schema version 1.1, valid by the schemas."""
+    guidance = message_schema()
+    server = Draft202012Validator(server_schema(), registry=Registry().with_resource(
+        guidance["$id"], Resource.from_contents(guidance)))
+    plain = Session(CLIENT_ADAPTER.validate_python(open_message("j")), env, GuidanceConfig(), WorldCache(env))
+    packed = Session(CLIENT_ADAPTER.validate_python(open_message("j", heatmap_encoding="packed")), env,
+                     GuidanceConfig(), WorldCache(env))
+    packed.configure(CLIENT_ADAPTER.validate_python({"type": "configure", "session": "j", "human": "human_1",
+                                                     "modality": "descriptive", "heatmap": 2}))
+    plain.configure(CLIENT_ADAPTER.validate_python({"type": "configure", "session": "j", "human": "human_1",
+                                                    "modality": "descriptive", "heatmap": 2}))
+    width, kinds = plain.world.grid.width, set()
+    for _ in range(6):
+        tick = CLIENT_ADAPTER.validate_python(follow(plain))
+        a, b = plain.tick(tick), packed.tick(tick)
+        server.validate(b)
+        for human, msg in a["guidance"].items():
+            other = b["guidance"][human]
+            assert other["schema_version"] == "1.1" and msg["schema_version"] == "1.0"
+            hm, packed_hm = msg["heatmap"], other["heatmap"]
+            assert "packed" in packed_hm and "cells" not in packed_hm and "regions" not in packed_hm
+            kinds.add(hm["kind"])
+            rows = unpack_heatmap(packed_hm, width)[hm["kind"]]
+            want = np.array(hm[hm["kind"]], dtype=np.float64)
+            got = np.array(rows, dtype=np.float64)
+            np.testing.assert_array_equal(got[:, :-1], want[:, :-1])  # the same cells / regions
+            np.testing.assert_array_equal(got[:, -1], want[:, -1].astype(np.float32))
+            strip = {k: v for k, v in hm.items() if k not in ("cells", "regions")}
+            assert {k: v for k, v in packed_hm.items() if k != "packed"} == strip
+            assert {k: v for k, v in other.items() if k not in ("heatmap", "schema_version")} == \
+                {k: v for k, v in msg.items() if k not in ("heatmap", "schema_version")}
+    assert kinds == {"cells", "regions"}
 
 
 # ------------------------------------------------------------------------------ the service
@@ -472,7 +508,12 @@ def boston_log(log_dir: Path, cache_dir: Path, ticks: int = 50) -> bytes:
 
 def test_a_fixed_seed_boston_session_logs_byte_for_byte_what_it_logged_before_the_speed_ups(tmp_path):
     log = boston_log(tmp_path / "logs", tmp_path / "cache")
-    lines = log.decode().splitlines()
+    lines = log.decode().splitlines(keepends=True)
     assert len(lines) == 1 + 50 + 1 + 1  # open, the ticks, the configure, close
     assert json.loads(lines[-2])["reply"]["t"] == 50
-    assert hashlib.sha256(log).hexdigest() == BOSTON_LOG_SHA256
+    # The open request echoes every field of the protocol, the optional heatmap_encoding added
+    # since included: the line as main wrote it is this one without it (same order, same numbers).
+    first = json.loads(lines[0])
+    assert first["request"].pop("heatmap_encoding") == "json"
+    lines[0] = json.dumps(first, separators=(",", ":")) + "\n"
+    assert hashlib.sha256("".join(lines).encode()).hexdigest() == BOSTON_LOG_SHA256

@@ -36,6 +36,7 @@ from hmars_rl.errors import ConfigError, HmarsError
 from hmars_rl.guidance.config import GuidanceConfig, check_heatmap_type, check_modality
 from hmars_rl.guidance.heatmap import Heatmap, build_heatmap, target_cells, visual_load
 from hmars_rl.guidance.message import (
+    PACKED_SCHEMA_VERSION,
     SCHEMA_VERSION,
     finite_or_none,
     heatmap_entry,
@@ -125,12 +126,15 @@ class TeamGuidance:
     :param env_config: the simulator's config (the humans' confirm radius).
     :param world: the map and its hierarchy.
     :param agent_names, agent_groups: the environment's agents, as :class:`PlannerView` has them.
+    :param packed: heatmaps packed (:func:`~hmars_rl.guidance.message.heatmap_entry`), for a
+        client that decodes them; such messages say schema version 1.1.
     """
 
     def __init__(self, config: GuidanceConfig, env_config, world: World, agent_names: Iterable[str],
-                 agent_groups: Iterable[str]):
+                 agent_groups: Iterable[str], packed: bool = False):
         config.validate()
         self.config, self.env_config, self.world = config, env_config, world
+        self.packed = bool(packed)
         names, groups = list(agent_names), list(agent_groups)
         humans = [(i, n) for i, (n, g) in enumerate(zip(names, groups)) if g == "humans"]
         if not humans:
@@ -229,7 +233,7 @@ class TeamGuidance:
             steer = ev.held or (rec.family != "defuse" and not np.array_equal(rec.path, np.asarray(d.path)))
             action = path_action(rec.path) if steer else int(d.action)
             out[name] = {
-                "schema_version": SCHEMA_VERSION,
+                "schema_version": PACKED_SCHEMA_VERSION if self.packed and show_heatmap else SCHEMA_VERSION,
                 "t": t,
                 "time_s": t * cfg.step_seconds,
                 "human": name,
@@ -238,8 +242,8 @@ class TeamGuidance:
                 "shown": {"prescriptive": show_path, "descriptive": show_heatmap},
                 "path": path_entry(world, rec.path, target_cell=rec.target_cell, target_region=rec.target_region,
                                    action=action, arrow_cells=cfg.arrow_cells) if show_path else None,
-                "heatmap": heatmap_entry(world, hm, max_items=cfg.max_heatmap_items, digits=cfg.value_digits)
-                if show_heatmap else None,
+                "heatmap": heatmap_entry(world, hm, max_items=cfg.max_heatmap_items, digits=cfg.value_digits,
+                                         packed=self.packed) if show_heatmap else None,
                 "rationale": rationale,
                 "stability": {"held": ev.held, "new": ev.new, "switched": ev.switched, "reason": ev.reason,
                               "since": rec.since, "value_new": ev.value_new,

@@ -9,6 +9,7 @@ another language sends the same JSON (docs/SERVICE.md has JavaScript and C# exam
 
 from __future__ import annotations
 
+import base64
 import dataclasses
 import json
 import time
@@ -70,6 +71,21 @@ class ServiceClient:
         self.close()
 
 
+def unpack_heatmap(heatmap: dict, width: int) -> dict:
+    """A packed heatmap (``heatmap_encoding: packed``) with its ``cells`` or ``regions`` lists
+    as the JSON form has them (values the packed float32)."""
+    if "packed" not in heatmap:
+        return heatmap
+    index = np.frombuffer(base64.b64decode(heatmap["packed"]["index"]), dtype="<u4").astype(np.int64)
+    value = np.frombuffer(base64.b64decode(heatmap["packed"]["value"]), dtype="<f4").astype(np.float64)
+    out = {k: v for k, v in heatmap.items() if k != "packed"}
+    if heatmap["kind"] == "cells":
+        out["cells"] = list(map(list, zip((index // width).tolist(), (index % width).tolist(), value.tolist())))
+    else:
+        out["regions"] = list(map(list, zip(index.tolist(), value.tolist())))
+    return out
+
+
 @dataclasses.dataclass
 class GuidedHuman(FollowerHuman):
     """A simulated participant on the client's side, :class:`~hmars_rl.humans.follower.FollowerHuman`
@@ -90,6 +106,8 @@ class GuidedHuman(FollowerHuman):
         legal = [m for m in range(n_moves(connectivity))
                  if m == 0 or step_is_legal(free, np.array([position[0]]), np.array([position[1]]), m)[0]]
         path, heat = message.get("path"), message.get("heatmap")
+        if heat is not None and "packed" in heat:
+            heat = unpack_heatmap(heat, free.shape[1])
         if path is not None and self.rng.random() < self.compliance:
             move = int(path["action"])
         elif path is None and heat is not None and heat.get("cells"):

@@ -82,6 +82,9 @@ class OpenMessage(Message):
     seed: int = Field(0, ge=0, le=2**31 - 1, description="seed of the mines, the sensor noise and the start cells")
     max_steps: Optional[int] = Field(None, ge=1, le=100_000, description="ticks before the episode is truncated")
     start_cells: Optional[list[Cell]] = Field(None, max_length=24, description="[row, col] per agent, drones first")
+    heatmap_encoding: Literal["json", "packed"] = Field(
+        "json", description="packed: heatmap entries as base64 arrays (heatmap.packed, guidance schema 1.1), "
+                            "not JSON lists")
 
 
 class HumanInput(Message):

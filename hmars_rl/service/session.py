@@ -130,7 +130,8 @@ class Session:
         self.config, self.world, self.core, self.planner = cfg, world, ep.core, ep.planner
         self.core.reset(seed=cfg.seed)
         self.view = planner_view(self.core, 0)
-        self.team = TeamGuidance(guidance, cfg, world, self.core.agent_names, self.core.agent_group)
+        self.team = TeamGuidance(guidance, cfg, world, self.core.agent_names, self.core.agent_group,
+                                 packed=request.heatmap_encoding == "packed")
         for s in request.streams:
             self.configure_stream(s.human, s.modality, s.heatmap, s.hysteresis)
         self.humans = [(i, n) for i, (n, g) in enumerate(zip(self.core.agent_names, self.core.agent_group))
