@@ -71,8 +71,8 @@ def heatmap_entry(world: World, hm: Heatmap, *, max_items: int, digits: int, pac
     :param packed: the entries as ``packed`` (``index``: base64 little-endian uint32, the flat
         cell ``row * width + col`` or the region id; ``value``: base64 little-endian float32 of
         the same rounded values) instead of the ``cells`` / ``regions`` lists: a 4096-cell state
-        PMF is some 75 kB of JSON a message, 27 kB packed, and is encoded and parsed many
-        times faster.
+        PMF is some 75 kB of JSON a message, 44 kB packed, encoded some 15 and parsed some 60
+        times faster (docs/SERVICE.md).
     """
     keep = np.arange(hm.n_items)
     truncated = bool(max_items and hm.n_items > max_items)
