@@ -42,7 +42,7 @@ from hmars_rl.experiment import load_config
 from hmars_rl.service.client import GuidedHuman, ServiceClient, client_map
 from hmars_rl.service.log import canonical
 from hmars_rl.service.protocol import CLIENT_ADAPTER
-from hmars_rl.service.workers import SessionStore
+from hmars_rl.service.workers import SessionStore, settle_gc
 
 ROOT = Path(__file__).resolve().parents[1]
 MAP = "Boston_0_256"
@@ -175,6 +175,7 @@ def in_process(ticks: int) -> dict:
     exp = load_config()
     store = SessionStore(tempfile.mkdtemp(), False, exp.env, exp.guidance)
     s = store.open_session(CLIENT_ADAPTER.validate_python({**open_message("local", 1), "session": "local"}))
+    settle_gc()  # as the service does after an open
     humans = {n: GuidedHuman(0.9, seed=10 + i) for i, n in enumerate(["human_0", "human_1"])}
     free = s.world.grid.free
     times, cpu = [], 0.0

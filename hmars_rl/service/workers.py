@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures as cf
+import gc
 import multiprocessing
 import sys
 import threading
@@ -34,6 +35,22 @@ from hmars_rl.service.session import Session, SessionError, WorldCache
 #: What a store call gives back: ("ok", reply) or ("error", code, message); the reply of
 #: ``open`` and ``apply`` is its JSON text (what is sent and logged).
 Outcome = tuple
+
+
+def settle_gc() -> None:
+    """Collect once, then keep what lives now (the modules, the worlds, the open sessions: some
+    400,000 objects) out of the cyclic collector's later passes (``gc.freeze``).
+
+    A tick allocates thousands of short-lived lists (messages, heatmap rows); every so often
+    they set off a full collection, which walks every live object: 10-200 ms in the middle of
+    some tick (a state-PMF stream's p95 tick went from 200 to 23-33 ms, the default streams'
+    mean CPU per tick from 8.4 to 6.5 ms). Run when a session opens, is resumed or closes (a
+    closed session's own cycles are freed by the collection before the next freeze); reference
+    counting frees everything else as before.
+    """
+    gc.unfreeze()
+    gc.collect()
+    gc.freeze()
 
 
 class SessionStore:
@@ -59,6 +76,7 @@ class SessionStore:
         text = compact(session.last_reply)
         log.write("open", msg.model_dump(mode="json"), text)
         self.sessions[session.id] = (session, log)
+        settle_gc()
         return text
 
     def apply(self, sid: str, msg: Any) -> str:
@@ -74,6 +92,8 @@ class SessionStore:
             log.write("close", msg.model_dump(mode="json"), text)
             log.close()
             del self.sessions[sid]
+            del session
+            settle_gc()
             return text
         reply = session.configure(msg) if msg.type == "configure" else session.tick(msg)
         text = compact(reply)
@@ -93,6 +113,7 @@ class SessionStore:
             if not session.closed:
                 self.sessions[session.id] = (session, SessionLog(path, self.fsync))
                 resumed[session.id] = n
+        settle_gc()
         return resumed, failed
 
     def call(self, op: str, *args: Any) -> Outcome:
