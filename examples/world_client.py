@@ -4,7 +4,8 @@ computes each step, written from docs/SIMULATOR.md and docs/EXPORT.md (no import
 With the exported models and docs/EXPORT.md's reference client (``Team``) on top, it is a whole
 client: :meth:`World.sim` is the ``sim`` state that client reads. ``tests/test_world_client.py``
 plays it closed loop against the Python simulator (Boston_0_256, 300 steps): the same belief to
-1e-5, the same masks, searched cells, positions, mines, model inputs and actions.
+1e-5, the same masks, searched cells, positions and mines, the model inputs to 1e-5 (the two
+region-sum channels to 5e-5 of their value) and the same actions.
 
 The rules, in the order of one step (docs/SIMULATOR.md, "One step, in order"):
 
