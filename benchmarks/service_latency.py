@@ -18,6 +18,7 @@ Every loop is bounded. Targets (issue 30): p95 <= 20 ms at 1 session, <= 50 ms a
 growth <= 5 %, no dropped tick; resume at the last logged tick, nothing lost.
 
     python benchmarks/service_latency.py --json results/service_latency.json
+    python benchmarks/service_latency.py --parts latency --baseline-root ../main_checkout   # main, this, main
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -40,20 +42,22 @@ from hmars_rl.experiment import load_config
 from hmars_rl.service.client import GuidedHuman, ServiceClient, client_map
 from hmars_rl.service.log import canonical
 from hmars_rl.service.protocol import CLIENT_ADAPTER
-from hmars_rl.service.workers import SessionStore
+from hmars_rl.service.workers import SessionStore, settle_gc
 
 ROOT = Path(__file__).resolve().parents[1]
 MAP = "Boston_0_256"
 
 
 PROCESSES = False  # --processes: the sessions in worker processes
+OPEN_EXTRA: dict = {}  # --heatmap, --heatmap-encoding: the sessions' streams and encoding
 
 
-def start_service(log_dir: str, workers: int, timeout_s: float = 300.0) -> tuple[subprocess.Popen, int]:
+def start_service(log_dir: str, workers: int, timeout_s: float = 300.0, root: Path = ROOT) -> tuple[subprocess.Popen, int]:
+    """``hmars serve`` of the checkout ``root`` (its own code: ``--baseline-root`` runs another)."""
     cmd = [sys.executable, "-m", "hmars_rl.cli", "serve", "--port", "0", "--log-dir", log_dir,
            "--workers", str(workers)] + (["--processes"] if PROCESSES else [])
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env={**os.environ, "PYTHONPATH": str(ROOT)})
+    proc = subprocess.Popen(cmd, cwd=root, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env={**os.environ, "PYTHONPATH": str(root)})
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         line = proc.stdout.readline()
@@ -77,9 +81,19 @@ def rss_mb(pid: int) -> float:
     return total
 
 
+def cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) process ``pid`` and its children (the worker processes) used
+    so far: the service's own work per tick, which the machine's load does not stretch."""
+    total = 0.0
+    for p in [pid] + [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]:
+        fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
+        total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return total
+
+
 def open_message(session: str, seed: int, max_steps: int = 300) -> dict:
     return {"type": "open", "session": session, "map": {"name": MAP}, "team": {"drones": 2, "humans": 2},
-            "planner": "hmars", "seed": seed, "max_steps": max_steps}
+            "planner": "hmars", "seed": seed, "max_steps": max_steps, **OPEN_EXTRA}
 
 
 class Player:
@@ -133,8 +147,12 @@ def percentiles(xs: list[float]) -> dict:
             "max_ms": float(a.max()), "mean_ms": float(a.mean())}
 
 
-def run_players(url: str, n: int, ticks: int, pace_s: float, seed: int, free_cache: dict, prefix: str) -> list[Player]:
+def run_players(url: str, n: int, ticks: int, pace_s: float, seed: int, free_cache: dict, prefix: str,
+                pid: Optional[int] = None) -> tuple[list[Player], Optional[float]]:
+    """``n`` players of ``ticks`` ticks each, and the CPU seconds service ``pid`` spent on the
+    ticks (their sessions opened before the count starts; None without ``pid``)."""
     players = [Player(url, f"{prefix}{i}", seed + i, free_cache) for i in range(n)]
+    cpu0 = cpu_s(pid) if pid else None
 
     def loop(p: Player) -> None:
         for k in range(ticks):
@@ -148,7 +166,7 @@ def run_players(url: str, n: int, ticks: int, pace_s: float, seed: int, free_cac
         th.start()
     for th in threads:
         th.join(600)
-    return players
+    return players, (cpu_s(pid) - cpu0 if pid else None)
 
 
 def in_process(ticks: int) -> dict:
@@ -157,9 +175,10 @@ def in_process(ticks: int) -> dict:
     exp = load_config()
     store = SessionStore(tempfile.mkdtemp(), False, exp.env, exp.guidance)
     s = store.open_session(CLIENT_ADAPTER.validate_python({**open_message("local", 1), "session": "local"}))
+    settle_gc()  # as the service does after an open
     humans = {n: GuidedHuman(0.9, seed=10 + i) for i, n in enumerate(["human_0", "human_1"])}
     free = s.world.grid.free
-    times = []
+    times, cpu = [], 0.0
     for _ in range(ticks):
         if s.over:
             break
@@ -167,23 +186,27 @@ def in_process(ticks: int) -> dict:
         moves = {n: h.act_on_message(s.guidance[n], where[n], free, s.config.map.connectivity, s.core.defuse_action)
                  for n, h in humans.items()}
         msg = CLIENT_ADAPTER.validate_python({"type": "tick", "session": "local", "t": s.t, "humans": moves})
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         s.tick(msg)
         times.append(time.perf_counter() - t0)
-    return percentiles(times)
+        cpu += time.thread_time() - c0
+    return percentiles(times) | {"cpu_ms_per_tick": 1000 * cpu / len(times)}
 
 
-def latency(args, url: str, free: dict) -> dict:
-    out = {"in_process_tick": in_process(args.ticks // 2)}
-    warm = run_players(url, 1, 20, 0.0, 900, free, "warm")
+def latency(args, url: str, free: dict, pid: int, with_in_process: bool = True) -> dict:
+    """The round trips (and the service's CPU ms per tick, ``cpu_ms_per_tick``) of each run."""
+    out = {"in_process_tick": in_process(args.ticks // 2)} if with_in_process else {}
+    warm, _ = run_players(url, 1, 20, 0.0, 900, free, "warm")
     warm[0].client.close()
-    p = run_players(url, 1, args.ticks, 0.0, 1, free, "one")
-    out["1_session"] = percentiles(p[0].round_trip_s) | {"errors": p[0].errors}
+    p, cpu = run_players(url, 1, args.ticks, 0.0, 1, free, "one", pid)
+    out["1_session"] = percentiles(p[0].round_trip_s) | {"errors": p[0].errors,
+                                                        "cpu_ms_per_tick": 1000 * cpu / len(p[0].round_trip_s)}
     p[0].client.close()
     for mode, pace in (("back_to_back", 0.0), ("paced", args.pace_ms / 1000)):
-        ps = run_players(url, 8, args.ticks // 2, pace, 100 if mode == "paced" else 10, free, f"{mode[:4]}8-")
+        ps, cpu = run_players(url, 8, args.ticks // 2, pace, 100 if mode == "paced" else 10, free, f"{mode[:4]}8-", pid)
+        n = sum(len(q.round_trip_s) for q in ps)
         out[f"8_sessions_{mode}"] = percentiles([x for q in ps for x in q.round_trip_s]) | {
-            "errors": sum(q.errors for q in ps), "pace_ms": pace * 1000,
+            "errors": sum(q.errors for q in ps), "pace_ms": pace * 1000, "cpu_ms_per_tick": 1000 * cpu / n,
             "per_session_p95_ms": [percentiles(q.round_trip_s)["p95_ms"] for q in ps]}
         for q in ps:
             q.client.close()
@@ -279,21 +302,45 @@ def main() -> int:
     ap.add_argument("--processes", action="store_true", help="the service's sessions in worker processes")
     ap.add_argument("--parts", default="latency,soak,kill", help="which parts to run (comma-separated)")
     ap.add_argument("--soak-steps", type=int, default=100, help="max_steps of the soak's sessions (each end: close, open anew)")
+    ap.add_argument("--baseline-root", default=None,
+                    help="another checkout (e.g. a git worktree of main): its service's latency first, in the same run")
+    ap.add_argument("--heatmap", type=int, default=None, help="both humans' heatmap type (1 state PMF: 4096 cells a message)")
+    ap.add_argument("--heatmap-encoding", choices=("json", "packed"), default=None, help="the sessions' heatmap encoding")
     ap.add_argument("--json", default="results/service_latency.json")
     args = ap.parse_args()
     global PROCESSES
     PROCESSES = args.processes
+    if args.heatmap is not None:
+        OPEN_EXTRA["streams"] = [{"human": h, "heatmap": args.heatmap} for h in ("human_0", "human_1")]
+    if args.heatmap_encoding is not None:
+        OPEN_EXTRA["heatmap_encoding"] = args.heatmap_encoding
     free: dict = {}
     result: dict = {"map": MAP, "team": "2 drones + 2 humans", "planner": "hmars", "workers": args.workers,
+                    "open_extra": OPEN_EXTRA,
                     "backend": "processes" if args.processes else "threads",
                     "cpus": os.cpu_count(), "load_before": os.getloadavg()}
+    compare = bool(args.baseline_root) and "latency" in args.parts.split(",")
+
+    def baseline(key: str, tmp: str) -> None:
+        """The latency runs against the other checkout's service, at the load of the moment."""
+        proc, port = start_service(str(Path(tmp) / key), args.workers, root=Path(args.baseline_root))
+        try:
+            result[key] = latency(args, f"ws://127.0.0.1:{port}", free, proc.pid, with_in_process=False)
+            print(json.dumps({key: result[key]}, indent=1), flush=True)
+        finally:
+            proc.terminate()
+            proc.wait(30)
+
     with tempfile.TemporaryDirectory() as tmp:
+        if compare:  # baseline, this checkout, baseline again: a drift of the load shows as two baselines apart
+            result["baseline_root"] = str(args.baseline_root)
+            baseline("latency_baseline", tmp)
         proc, port = start_service(str(Path(tmp) / "logs"), args.workers)
         url = f"ws://127.0.0.1:{port}"
         parts = set(args.parts.split(","))
         try:
             if "latency" in parts:
-                result["latency"] = latency(args, url, free)
+                result["latency"] = latency(args, url, free, proc.pid)
                 print(json.dumps(result["latency"], indent=1), flush=True)
             if "soak" in parts:
                 result["soak"] = soak(args, url, proc.pid, free)
@@ -301,10 +348,18 @@ def main() -> int:
         finally:
             proc.terminate()
             proc.wait(30)
+        if compare:
+            baseline("latency_baseline_after", tmp)
         if "kill" in parts:
             result["kill_restart"] = kill_and_resume(args, str(Path(tmp) / "kill_logs"), free)
             print(json.dumps(result["kill_restart"], indent=1), flush=True)
     result["load_after"] = os.getloadavg()
+    if compare:  # against the mean of the two baselines
+        result["ratio_to_baseline"] = {
+            row: {q: 2 * result["latency"][row][q] / (base[q] + result["latency_baseline_after"][row][q])
+                  for q in ("p50_ms", "p95_ms", "cpu_ms_per_tick")}
+            for row, base in result["latency_baseline"].items()}
+        print(json.dumps({"ratio_to_baseline": result["ratio_to_baseline"]}, indent=1))
     lat, soaked, kill = result.get("latency"), result.get("soak"), result.get("kill_restart")
     result["targets"] = {
         "p95_1_session_le_20ms": lat["1_session"]["p95_ms"] <= 20.0 if lat else None,
