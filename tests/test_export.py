@@ -21,8 +21,8 @@ from hmars_rl.envs.config import EnvConfig
 from hmars_rl.envs.core import SearchCore
 from hmars_rl.envs.factory import make_worlds
 from hmars_rl.errors import CheckpointError, ConfigError
-from hmars_rl.export import (export_checkpoint, export_map, export_team, manifest_schema, read_manifest,
-                             read_model_metadata, validate_manifest)
+from hmars_rl.export import (export_checkpoint, export_map, export_team, load_exported_team, manifest_schema,
+                             read_manifest, read_model_metadata, validate_manifest)
 from hmars_rl.policies.region import MASKED_LOGIT
 from hmars_rl.policies.team import TeamController, TeamSpec, region_adjacency, region_mask, region_pools
 from hmars_rl.policies.checkpoint import save_checkpoint
@@ -367,3 +367,46 @@ def test_a_graph_teams_region_model_takes_any_region_count(tmp_path, one_thread)
     np.save(big, np.zeros((48, 50), dtype=np.uint8))  # more regions than this export's max_regions
     entry = export_map(tmp_path, str(big))
     assert entry["n_regions"] > manifest["sizes"]["max_regions"]
+
+
+@pytest.mark.parametrize("arch", ["cnn", "graph"])
+def test_an_export_folder_plays_the_episode_its_team_plays(tmp_path, one_thread, arch):
+    """The exported models behind the controller (``load_exported_team``) take the torch team's
+    region choices and moves at every step of a greedy episode on the same seed."""
+    env = make_env(24, 30, 4)
+    world = make_worlds(env, 1)[0]
+    probe = SearchCore(env, [world], 1)
+    cfg = PolicyConfig(region_arch=arch, region_patch=4, graph_hidden=16)
+    policy = build_policy(TeamSpec.of(probe), cfg, seed=0).eval()
+    export_team(policy, env, world, tmp_path, max_regions=world.finest.n_regions + 3)
+    exported = load_exported_team(tmp_path)
+    assert exported.spec == policy.spec and exported.cfg.option_timeout == policy.cfg.option_timeout
+    runs = []
+    for team in (policy, exported):
+        core = SearchCore(env, [world], 1)
+        core.reset(seed=5)
+        ctl = TeamController(team, core, seed=1, greedy=True)
+        moves, goals = [], []
+        for _ in range(env.max_steps):
+            act = ctl.act()
+            moves.append(act.action.clone())
+            goals.append(ctl.options.goal.clone())
+            res = core.step(act.action)
+            if bool((res.terminated | res.truncated).any()):
+                break
+        runs.append((torch.stack(moves), torch.stack(goals)))
+    assert len(runs[0][0]) == len(runs[1][0]) >= 20
+    assert torch.equal(runs[0][0], runs[1][0]) and torch.equal(runs[0][1], runs[1][1])
+    assert len(set(runs[0][1].reshape(-1).tolist())) > 1  # the team chose more than one region
+
+
+def test_an_export_folder_with_a_model_missing_is_refused_naming_it(tmp_path, one_thread):
+    env = make_env(24, 30, 4)
+    world = make_worlds(env, 1)[0]
+    policy = build_policy(TeamSpec.of(SearchCore(env, [world], 1)), PolicyConfig(), seed=0)
+    export_team(policy, env, world, tmp_path)
+    (tmp_path / "humans_cell.onnx").unlink()
+    with pytest.raises(ConfigError, match="names humans_cell.onnx, which is not there"):
+        load_exported_team(tmp_path)
+    with pytest.raises(ConfigError, match="not an export folder"):
+        load_exported_team(tmp_path / "nothing")

@@ -25,6 +25,8 @@ from hmars_rl.cli.main import main as cli_main  # noqa: E402
 from hmars_rl.envs.config import EnvConfig, TargetConfig  # noqa: E402
 from hmars_rl.envs.core import SearchCore  # noqa: E402
 from hmars_rl.experiment import load_config  # noqa: E402
+from hmars_rl.export import export_team  # noqa: E402
+from hmars_rl.policies.checkpoint import load_policy  # noqa: E402
 from hmars_rl.guidance.config import GuidanceConfig  # noqa: E402
 from hmars_rl.guidance.message import message_schema  # noqa: E402
 from hmars_rl.guidance.streams import TeamGuidance  # noqa: E402
@@ -198,9 +200,43 @@ def test_a_learned_team_session_replays_from_its_log(tmp_path, env):
     again, lines = replay(tmp_path / "logs" / "L.jsonl", store.open_session)
     assert lines == 7 and again.t == 6
     assert canonical(again.last_reply) == canonical(session.last_reply)
-    with pytest.raises(SessionError, match="needs a checkpoint"):
+    with pytest.raises(SessionError, match="needs a checkpoint path or an export folder"):
         Session(CLIENT_ADAPTER.validate_python(open_message("M", planner="learned")), env, GuidanceConfig(),
                 WorldCache(env))
+
+
+def close(a, b, tol: float = 1e-5) -> bool:
+    """Equal JSON trees, floats to ``tol`` (an action's probability through onnxruntime and torch)."""
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(close(a[k], b[k], tol) for k in a)
+    if isinstance(a, list):
+        return isinstance(b, list) and len(a) == len(b) and all(close(x, y, tol) for x, y in zip(a, b))
+    if isinstance(a, float):
+        return isinstance(b, float) and abs(a - b) <= tol
+    return a == b
+
+
+def test_a_session_of_an_export_folder_plays_as_the_checkpoint_it_came_from(tmp_path, env):
+    """``exported``: the ONNX models act (onnxruntime), with the checkpoint's moves and guidance."""
+    checkpoint = str(ROOT / "checkpoints" / "default.pt")
+    worlds = WorldCache(env)
+    torch_session = Session(CLIENT_ADAPTER.validate_python(open_message("T", 4, planner="learned", checkpoint=checkpoint)),
+                            env, GuidanceConfig(), worlds)
+    export_team(load_policy(checkpoint), env, torch_session.world, tmp_path / "export")
+    onnx_session = Session(CLIENT_ADAPTER.validate_python(open_message("T", 4, planner="learned",
+                                                                       exported=str(tmp_path / "export"))),
+                           env, GuidanceConfig(), worlds)
+    for _ in range(12):
+        tick = follow(torch_session)
+        assert follow(onnx_session) == tick
+        want, got = torch_session.tick(CLIENT_ADAPTER.validate_python(tick)), \
+            onnx_session.tick(CLIENT_ADAPTER.validate_python(tick))
+        assert got["agents"] == want["agents"] and close(got["guidance"], want["guidance"])
+    with pytest.raises(SessionError, match="only the learned planner takes one"):
+        Session(CLIENT_ADAPTER.validate_python(open_message("U", exported=str(tmp_path))), env, GuidanceConfig(), worlds)
+    with pytest.raises(SessionError, match="one of them"):
+        Session(CLIENT_ADAPTER.validate_python(open_message("U", planner="learned", checkpoint=checkpoint,
+                                                            exported=str(tmp_path))), env, GuidanceConfig(), worlds)
 
 
 def test_a_refused_tick_changes_nothing_and_names_the_problem(env):
@@ -514,6 +550,6 @@ def test_a_fixed_seed_boston_session_logs_byte_for_byte_what_it_logged_before_th
     # The open request echoes every field of the protocol, the optional heatmap_encoding added
     # since included: the line as main wrote it is this one without it (same order, same numbers).
     first = json.loads(lines[0])
-    assert first["request"].pop("heatmap_encoding") == "json"
+    assert first["request"].pop("heatmap_encoding") == "json" and first["request"].pop("exported") is None
     lines[0] = json.dumps(first, separators=(",", ":")) + "\n"
     assert hashlib.sha256("".join(lines).encode()).hexdigest() == BOSTON_LOG_SHA256

@@ -23,7 +23,7 @@ PROTOCOL_VERSION = "1.0"
 CLIENT_SCHEMA_ID = "urn:hmars-rl:service-client:1"
 SERVER_SCHEMA_ID = "urn:hmars-rl:service-server:1"
 
-#: The planners a session may name (``learned`` needs ``checkpoint``).
+#: The planners a session may name (``learned`` needs ``checkpoint`` or ``exported``).
 SESSION_PLANNERS = ("hmars", "mars", "greedy", "learned")
 #: The ``code`` of an error reply.
 ERROR_CODES = ("malformed", "too_large", "invalid", "unknown_session", "session_exists", "bad_move",
@@ -78,6 +78,9 @@ class OpenMessage(Message):
     team: TeamSpec = TeamSpec()
     planner: Literal[SESSION_PLANNERS] = "hmars"  # type: ignore[valid-type]
     checkpoint: Optional[str] = Field(None, max_length=1024, description="planner learned: a checkpoint path on the service's machine")
+    exported: Optional[str] = Field(None, max_length=1024,
+                                    description="planner learned, instead of checkpoint: an export folder (hmars export) "
+                                                "on the service's machine, whose ONNX models then act")
     streams: list[StreamSpec] = Field([], max_length=8)
     seed: int = Field(0, ge=0, le=2**31 - 1, description="seed of the mines, the sensor noise and the start cells")
     max_steps: Optional[int] = Field(None, ge=1, le=100_000, description="ticks before the episode is truncated")

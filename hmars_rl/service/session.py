@@ -29,6 +29,7 @@ import torch
 from hmars_rl.envs.config import EnvConfig
 from hmars_rl.envs.factory import build_world, check_start_cells, make_worlds
 from hmars_rl.envs.view import planner_view
+from hmars_rl.export import load_exported_team
 from hmars_rl.errors import HmarsError
 from hmars_rl.guidance.config import GuidanceConfig
 from hmars_rl.guidance.streams import TeamGuidance
@@ -116,16 +117,21 @@ class Session:
     """
 
     def __init__(self, request: OpenMessage, base: EnvConfig, guidance: GuidanceConfig, worlds: WorldCache):
-        if request.planner == "learned" and not request.checkpoint:
-            raise SessionError("invalid", "checkpoint: the learned planner needs a checkpoint path")
-        if request.planner != "learned" and request.checkpoint:
-            raise SessionError("invalid", f"checkpoint: only the learned planner takes one, not {request.planner!r}")
+        if request.planner == "learned" and (request.checkpoint is None) == (request.exported is None):
+            raise SessionError("invalid", "checkpoint, exported: the learned planner needs a checkpoint path or an "
+                                          "export folder (one of them)")
+        for key in ("checkpoint", "exported"):
+            if request.planner != "learned" and getattr(request, key):
+                raise SessionError("invalid", f"{key}: only the learned planner takes one, not {request.planner!r}")
         self.id = str(request.session)
         self.request = request
         cfg = session_env_config(base, request)
         world = worlds.get(cfg, request.map.grid)
         check_start_cells(cfg, [world])
-        params = {"checkpoint": request.checkpoint} if request.planner == "learned" else {}
+        params = {}
+        if request.planner == "learned":
+            params = ({"checkpoint": request.checkpoint} if request.checkpoint else
+                      {"policy": load_exported_team(request.exported)})
         ep = make_episode(cfg, request.planner, world=world, planner_params=params, compliance=None)
         self.config, self.world, self.core, self.planner = cfg, world, ep.core, ep.planner
         self.core.reset(seed=cfg.seed)
